@@ -1,0 +1,1 @@
+"""Pose-graph backend on GTSAM (gtsam + numpy only; never imports sgm_odometry)."""
