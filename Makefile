@@ -20,7 +20,7 @@ demo: setup
 	$(BIN)/sgm-odometry demo
 
 test: setup
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -q
 
 clean-venv:
 	rm -rf $(VENV)
