@@ -1,15 +1,21 @@
 #!/usr/bin/env bash
-# Install the Debian packages the Python stack needs at import/run time, only when missing.
-#   libusb-1.0-0        open3d's wheel links against it and fails to import without it
-#   mesa-vulkan-drivers headless rendering for `rerun --screenshot-to`
+# Install the Debian packages the Python stack needs at run time, only when missing.
+#   libusb-1.0-0        required: open3d's wheel links against it and fails to import without it
+#   mesa-vulkan-drivers optional: software Vulkan for headless `rerun --screenshot-to` checks
 set -euo pipefail
-need=()
-for pkg in libusb-1.0-0 mesa-vulkan-drivers; do
-  dpkg-query -W -f='${Status}' "$pkg" 2>/dev/null | grep -q "install ok installed" || need+=("$pkg")
-done
-if [ ${#need[@]} -eq 0 ]; then exit 0; fi
-echo "setup: installing Debian packages: ${need[*]}"
+missing() { ! dpkg-query -W -f='${Status}' "$1" 2>/dev/null | grep -q "install ok installed"; }
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
-$SUDO apt-get update -qq
-DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
+updated=0
+install() {
+  if [ $updated -eq 0 ]; then $SUDO apt-get update -qq && updated=1; fi
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "$@" >/dev/null
+}
+if missing libusb-1.0-0; then
+  echo "setup: installing Debian package libusb-1.0-0 (needed by open3d)"
+  install libusb-1.0-0
+fi
+if missing mesa-vulkan-drivers; then
+  echo "setup: installing Debian package mesa-vulkan-drivers (headless rerun screenshots)"
+  install mesa-vulkan-drivers || echo "setup: warning: mesa-vulkan-drivers not installed; headless rerun screenshots will be skipped"
+fi
