@@ -71,7 +71,7 @@ registration:
     structure_max_abs_normal_z: 0.7
   min_fitness: 0.5
   min_structure_overlap: 0.4
-  max_rmse_m: 0.25
+  max_rmse_m: 0.3
   max_coarse_fine_translation_m: 2.0
   max_coarse_fine_rotation_deg: 5.0
   min_coarse_inliers: 4

@@ -83,11 +83,102 @@ class SemanticsConfig(_Strict):
         return v
 
 
+class CoarseRegistrationConfig(_Strict):
+    """RANSAC + weighted Kabsch on matched instance centroids (registration/coarse.py)."""
+
+    ransac_hypotheses: int = Field(1000, ge=1, le=100000, description="minimal 3-point samples drawn per pair")
+    ransac_inlier_threshold_m: float = Field(
+        1.0, gt=0.0, description="a match is an inlier when its transformed source centroid is this close to the target"
+    )
+    min_triangle_area_m2: float = Field(
+        0.5, ge=0.0, description="minimal samples spanning less area (source or target) are degenerate and skipped"
+    )
+    min_spread_m: float = Field(
+        0.2, ge=0.0, description="matched centroids whose RMS spread off their main axis is below this are collinear"
+    )
+    min_inliers: int = Field(3, ge=3, description="fewer RANSAC inliers is a reported failure")
+    min_inlier_ratio: float = Field(0.1, ge=0.0, le=1.0, description="inliers / matches below this is a reported failure")
+    require_same_class: bool = Field(True, description="drop matches whose two instances have different classes")
+    refit_iterations: int = Field(3, ge=0, le=20, description="score-weighted refits on the inlier set")
+    seed: int = Field(0, description="RANSAC random seed")
+
+
+class FineRegistrationConfig(_Strict):
+    """Coarse-to-fine point-to-plane ICP on the raw scans (registration/fine.py, open3d)."""
+
+    voxel_sizes_m: list[float] = Field(
+        default_factory=lambda: [1.0, 0.3], min_length=1, description="voxel size of each ICP stage, coarse to fine"
+    )
+    max_correspondence_factor: float = Field(
+        2.0, gt=0.0, description="max correspondence distance of a stage = factor x its voxel size"
+    )
+    tukey_factor: float = Field(
+        1.0, ge=0.0, description="Tukey robust kernel k = factor x voxel size (0: no robust kernel)"
+    )
+    max_iterations: int = Field(40, ge=1, le=1000, description="ICP iterations per stage")
+    normal_radius_factor: float = Field(2.5, gt=0.0, description="normal estimation radius = factor x voxel size")
+    normal_max_nn: int = Field(30, ge=3, le=200, description="neighbours for normal estimation")
+    min_range_m: float = Field(2.5, ge=0.0, description="points closer to the sensor are dropped (ego vehicle)")
+    max_range_m: float = Field(100.0, gt=0.0, description="points farther from the sensor are dropped")
+    overlap_distance_m: float = Field(
+        0.5, gt=0.0, description="a point overlaps when the other scan has a point this close after registration"
+    )
+    structure_max_abs_normal_z: float = Field(
+        0.7, ge=0.0, le=1.0, description="points whose |normal z| is below this are structure (not ground) for overlap"
+    )
+
+
+class RegistrationConfig(_Strict):
+    """Pair registration: instance RANSAC, ICP refinement and the accept verdict (registration/pipeline.py)."""
+
+    coarse: CoarseRegistrationConfig = Field(default_factory=CoarseRegistrationConfig)
+    fine: FineRegistrationConfig = Field(default_factory=FineRegistrationConfig)
+    min_fitness: float = Field(0.5, ge=0.0, le=1.0, description="accept: ICP fitness (source overlap) at least this")
+    min_structure_overlap: float = Field(
+        0.4, ge=0.0, le=1.0, description="accept: overlap of non-ground structure (both directions, min) at least this"
+    )
+    max_rmse_m: float = Field(0.3, gt=0.0, description="accept: ICP inlier RMSE at most this")
+    max_coarse_fine_translation_m: float = Field(
+        2.0, gt=0.0, description="accept: ICP may move the coarse estimate by at most this"
+    )
+    max_coarse_fine_rotation_deg: float = Field(
+        5.0, gt=0.0, description="accept: ICP may rotate the coarse estimate by at most this"
+    )
+    min_coarse_inliers: int = Field(4, ge=3, description="accept: RANSAC inliers at least this (when instances are used)")
+
+
+class KissIcpConfig(_Strict):
+    """KISS-ICP 1.3 settings (registration/kiss.py); unset values take kiss_icp.config.load_config(None)'s."""
+
+    voxel_size_m: float | None = Field(None, gt=0.0, description="map voxel size; null: max_range_m / 100")
+    max_range_m: float = Field(100.0, gt=0.0, description="points farther from the sensor are dropped")
+    min_range_m: float = Field(0.0, ge=0.0, description="points closer to the sensor are dropped")
+    deskew: bool = Field(False, description="motion compensation (needs per-point timestamps that are not constant)")
+    max_points_per_voxel: int = Field(20, ge=1, description="local map points per voxel")
+    initial_threshold_m: float = Field(2.0, gt=0.0, description="adaptive threshold before enough motion is seen")
+    min_motion_m: float = Field(0.1, ge=0.0, description="adaptive threshold: minimal motion to update its model")
+    fixed_threshold_m: float | None = Field(None, gt=0.0, description="fixed correspondence threshold instead of adaptive")
+    max_iterations: int = Field(500, ge=1, description="ICP iterations per frame")
+    convergence_criterion: float = Field(1e-4, gt=0.0, description="ICP stops when the update norm is below this")
+    max_threads: int = Field(0, ge=0, description="registration threads (0: automatic)")
+    correct_kitti_scan: bool = Field(
+        False, description="apply KISS-ICP's KITTI vertical-angle correction (real KITTI scans only)"
+    )
+
+
+class OdometryConfig(_Strict):
+    """Front-end odometry settings."""
+
+    kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
+
+
 class Config(_Strict):
     """Root configuration."""
 
     data: DataConfig = Field(default_factory=DataConfig)
     semantics: SemanticsConfig = Field(default_factory=SemanticsConfig)
+    registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
+    odometry: OdometryConfig = Field(default_factory=OdometryConfig)
 
 
 # --------------------------------------------------------------------------------------------------

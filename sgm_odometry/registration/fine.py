@@ -1,0 +1,217 @@
+"""Fine registration: coarse-to-fine point-to-plane ICP (open3d) on the raw scans, plus overlap measures.
+
+Frames: ``T_target_source`` maps points of the source scan into the target scan. Both scans are given in
+their own LiDAR frame. Scans can be prepared once (:func:`prepare_cloud`: range crop, per-stage voxel grids,
+normals, KD-tree) and reused across several registrations.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from sgm_odometry.config import FineRegistrationConfig
+from sgm_odometry.geometry.se3 import rotation_angle_rad, se3_inverse
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+_reg = o3d.pipelines.registration
+
+
+@dataclass(frozen=True)
+class PreparedCloud:
+    """A scan ready for ICP. ``stages[k]`` is the cloud voxelised at ``voxel_sizes_m[k]`` with normals.
+
+    Attributes:
+        stages: one open3d PointCloud per ICP stage (LiDAR frame of the scan), with normals.
+        voxel_sizes_m: voxel size of each stage [m].
+        fine_xyz_m: (P, 3) float64 points of the last (finest) stage.
+        fine_normals: (P, 3) float64 unit normals of the last stage.
+        tree: cKDTree over ``fine_xyz_m`` (overlap measures).
+        n_raw_points: points in the scan before cropping.
+    """
+
+    stages: tuple[o3d.geometry.PointCloud, ...]
+    voxel_sizes_m: tuple[float, ...]
+    fine_xyz_m: Array
+    fine_normals: Array
+    tree: cKDTree
+    n_raw_points: int
+
+    def __len__(self) -> int:
+        return int(self.fine_xyz_m.shape[0])
+
+
+@dataclass(frozen=True)
+class FineResult:
+    """Outcome of :func:`refine_icp`.
+
+    Attributes:
+        T_target_source: (4, 4) float64 refined transform (source -> target).
+        fitness: fraction of finest-stage source points with a target point within ``overlap_distance_m``.
+        inlier_rmse_m: RMS point distance over those overlapping source points [m] (inf when none).
+        overlap_source: same as ``fitness``.
+        overlap_target: fraction of finest-stage target points with a source point within ``overlap_distance_m``.
+        structure_overlap: min over both directions of the overlap of structure points (normals off the
+            vertical: walls, poles, cars, trunks) — low for pairs that only share a ground plane.
+        icp_fitness: open3d's fitness of the last ICP stage (at its correspondence distance).
+        icp_inlier_rmse_m: open3d's inlier RMSE of the last ICP stage [m].
+        delta_translation_m: how far ICP moved the initial estimate [m].
+        delta_rotation_deg: how far ICP rotated the initial estimate [deg].
+        n_source_points: finest-stage source points; n_target_points likewise.
+        ok: False when a cloud was empty or ICP produced no correspondences (``reason`` says which).
+        reason: None when ok.
+    """
+
+    T_target_source: Array
+    fitness: float
+    inlier_rmse_m: float
+    overlap_source: float
+    overlap_target: float
+    structure_overlap: float
+    icp_fitness: float
+    icp_inlier_rmse_m: float
+    delta_translation_m: float
+    delta_rotation_deg: float
+    n_source_points: int
+    n_target_points: int
+    ok: bool = True
+    reason: str | None = None
+
+
+def prepare_cloud(points: NDArray[np.floating], config: FineRegistrationConfig | None = None) -> PreparedCloud:
+    """Crop by range, voxelise at each stage size and estimate normals.
+
+    Args:
+        points: (N, 3+) scan points [m] in its LiDAR frame (extra columns such as intensity are ignored).
+        config: ICP settings (defaults when None).
+    """
+    cfg = config or FineRegistrationConfig()
+    xyz = np.asarray(points, dtype=np.float64).reshape(-1, np.shape(points)[-1] if np.ndim(points) == 2 else 3)
+    xyz = xyz[:, :3]
+    n_raw = int(xyz.shape[0])
+    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    r = np.linalg.norm(xyz, axis=1)
+    xyz = xyz[(r >= cfg.min_range_m) & (r <= cfg.max_range_m)]
+    base = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz))
+    stages = []
+    for v in cfg.voxel_sizes_m:
+        pc = base.voxel_down_sample(float(v)) if xyz.shape[0] else o3d.geometry.PointCloud()
+        if len(pc.points) >= 3:
+            pc.estimate_normals(
+                o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_factor * v, max_nn=cfg.normal_max_nn)
+            )
+        stages.append(pc)
+    fine = stages[-1]
+    fxyz = np.asarray(fine.points, dtype=np.float64).reshape(-1, 3)
+    fn = np.asarray(fine.normals, dtype=np.float64).reshape(-1, 3) if fine.has_normals() else np.zeros_like(fxyz)
+    return PreparedCloud(
+        stages=tuple(stages),
+        voxel_sizes_m=tuple(float(v) for v in cfg.voxel_sizes_m),
+        fine_xyz_m=fxyz,
+        fine_normals=fn,
+        tree=cKDTree(fxyz if fxyz.shape[0] else np.zeros((1, 3)) + np.inf),
+        n_raw_points=n_raw,
+    )
+
+
+def overlap_measures(
+    source: PreparedCloud, target: PreparedCloud, T_target_source: Array, config: FineRegistrationConfig | None = None
+) -> dict[str, float]:
+    """Symmetric overlap of two prepared scans under ``T_target_source`` (see :class:`FineResult`)."""
+    cfg = config or FineRegistrationConfig()
+    thr = cfg.overlap_distance_m
+    T = np.asarray(T_target_source, dtype=np.float64)
+    if len(source) == 0 or len(target) == 0:
+        return {"overlap_source": 0.0, "overlap_target": 0.0, "structure_overlap": 0.0, "inlier_rmse_m": float("inf")}
+    src_in_tgt = source.fine_xyz_m @ T[:3, :3].T + T[:3, 3]
+    d_s, _ = target.tree.query(src_in_tgt, k=1, distance_upper_bound=thr)
+    tgt_in_src = (target.fine_xyz_m - T[:3, 3]) @ T[:3, :3]  # inv(T) applied
+    d_t, _ = source.tree.query(tgt_in_src, k=1, distance_upper_bound=thr)
+    hit_s, hit_t = d_s < thr, d_t < thr
+    struct_s = np.abs(source.fine_normals[:, 2]) < cfg.structure_max_abs_normal_z
+    struct_t = np.abs(target.fine_normals[:, 2]) < cfg.structure_max_abs_normal_z
+    so_s = float(hit_s[struct_s].mean()) if struct_s.any() else 0.0
+    so_t = float(hit_t[struct_t].mean()) if struct_t.any() else 0.0
+    return {
+        "overlap_source": float(hit_s.mean()),
+        "overlap_target": float(hit_t.mean()),
+        "structure_overlap": min(so_s, so_t),
+        "inlier_rmse_m": float(np.sqrt(np.mean(d_s[hit_s] ** 2))) if hit_s.any() else float("inf"),
+    }
+
+
+def refine_icp(
+    source: PreparedCloud | NDArray[np.floating],
+    target: PreparedCloud | NDArray[np.floating],
+    T_target_source_init: Array | None = None,
+    config: FineRegistrationConfig | None = None,
+) -> FineResult:
+    """Coarse-to-fine point-to-plane ICP with a Tukey kernel, from ``T_target_source_init`` (identity if None).
+
+    Args:
+        source: the scan to move, (N, 3+) points [m] in its LiDAR frame or a :class:`PreparedCloud`.
+        target: the reference scan, likewise (its normals are used).
+        T_target_source_init: (4, 4) initial estimate mapping source points into the target frame.
+        config: ICP settings; prepared clouds must have been made with the same ``voxel_sizes_m``.
+
+    Returns:
+        :class:`FineResult` (``ok`` False with a ``reason`` when a cloud is empty; never raises on geometry).
+    """
+    cfg = config or FineRegistrationConfig()
+    src = source if isinstance(source, PreparedCloud) else prepare_cloud(source, cfg)
+    tgt = target if isinstance(target, PreparedCloud) else prepare_cloud(target, cfg)
+    T0 = np.eye(4) if T_target_source_init is None else np.asarray(T_target_source_init, dtype=np.float64)
+    if src.voxel_sizes_m != tgt.voxel_sizes_m:
+        raise ValueError("source and target were prepared with different voxel_sizes_m")
+    T = T0.copy()
+    last = None
+    reason = None
+    for k, v in enumerate(src.voxel_sizes_m):
+        s_pc, t_pc = src.stages[k], tgt.stages[k]
+        if len(s_pc.points) < 3 or len(t_pc.points) < 3 or not t_pc.has_normals():
+            reason = f"empty_cloud: stage {k} ({v} m) has {len(s_pc.points)} source / {len(t_pc.points)} target points"
+            break
+        kernel = _reg.TukeyLoss(k=cfg.tukey_factor * v) if cfg.tukey_factor > 0 else None
+        est = (
+            _reg.TransformationEstimationPointToPlane(kernel)
+            if kernel is not None
+            else _reg.TransformationEstimationPointToPlane()
+        )
+        res = _reg.registration_icp(
+            s_pc,
+            t_pc,
+            cfg.max_correspondence_factor * v,
+            T,
+            est,
+            _reg.ICPConvergenceCriteria(relative_fitness=1e-7, relative_rmse=1e-7, max_iteration=cfg.max_iterations),
+        )
+        if len(res.correspondence_set) < 6:
+            reason = f"no_correspondences: stage {k} ({v} m) found {len(res.correspondence_set)} pairs"
+            break
+        T = np.asarray(res.transformation, dtype=np.float64)
+        last = res
+    delta = se3_inverse(T0) @ T
+    m = overlap_measures(src, tgt, T, cfg)
+    return FineResult(
+        T_target_source=T,
+        fitness=m["overlap_source"],
+        inlier_rmse_m=m["inlier_rmse_m"],
+        overlap_source=m["overlap_source"],
+        overlap_target=m["overlap_target"],
+        structure_overlap=m["structure_overlap"],
+        icp_fitness=float(last.fitness) if last is not None else 0.0,
+        icp_inlier_rmse_m=float(last.inlier_rmse) if last is not None else float("inf"),
+        delta_translation_m=float(np.linalg.norm(delta[:3, 3])),
+        delta_rotation_deg=float(np.degrees(rotation_angle_rad(delta[:3, :3]))),
+        n_source_points=len(src),
+        n_target_points=len(tgt),
+        ok=reason is None,
+        reason=reason,
+    )

@@ -1,0 +1,274 @@
+"""KISS-ICP 1.3 adapter whose local map and motion model can follow an externally chosen pose.
+
+``KissICP.register_frame`` predicts ``last_pose @ last_delta``, aligns the voxelised scan to its local map,
+then updates (in this order) the adaptive threshold with the model deviation, the local map with the scan
+at the new pose, ``last_delta`` and ``last_pose``. :class:`KissOdometry` splits that into *estimate* (no
+state change) and *commit* (the update step, at any pose), so a SLAM front end can let another method pick
+the pose of a frame and KISS-ICP continues from it, with its map built at the chosen poses.
+
+Usage per frame::
+
+    T_kiss = odo.register(points)          # KISS-ICP estimate of T_world_lidar (frame kept pending)
+    T = choose(T_kiss, T_other)            # front end decides
+    odo.correct(T)                         # commit the pending frame at T (skip to keep KISS's own pose)
+
+A frame that is not registered with KISS-ICP at all can still be added at its pose with
+``odo.correct(T, points)``. Frames: ``T_world_lidar`` maps LiDAR points of the current scan into the world
+(odometry) frame, whose origin is ``T_world_lidar_initial`` (identity by default).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sgm_odometry.config import KissIcpConfig
+from sgm_odometry.errors import RegistrationError
+from sgm_odometry.geometry.se3 import is_se3, se3_inverse
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+
+def make_kiss_config(config: KissIcpConfig | None = None):  # -> kiss_icp.config.KISSConfig
+    """kiss-icp's own config: ``load_config(None)`` (sets voxel_size) then our fields on top."""
+    from kiss_icp.config import load_config
+
+    cfg = config or KissIcpConfig()
+    k = load_config(None)
+    k.out_dir = "."
+    k.data.max_range = float(cfg.max_range_m)
+    k.data.min_range = float(cfg.min_range_m)
+    k.data.deskew = bool(cfg.deskew)
+    k.mapping.voxel_size = float(cfg.voxel_size_m) if cfg.voxel_size_m is not None else cfg.max_range_m / 100.0
+    k.mapping.max_points_per_voxel = int(cfg.max_points_per_voxel)
+    k.registration.max_num_iterations = int(cfg.max_iterations)
+    k.registration.convergence_criterion = float(cfg.convergence_criterion)
+    k.registration.max_num_threads = int(cfg.max_threads)
+    k.adaptive_threshold.initial_threshold = float(cfg.initial_threshold_m)
+    k.adaptive_threshold.min_motion_th = float(cfg.min_motion_m)
+    k.adaptive_threshold.fixed_threshold = (
+        float(cfg.fixed_threshold_m) if cfg.fixed_threshold_m is not None else None
+    )
+    return k
+
+
+@dataclass(frozen=True)
+class KissEstimate:
+    """One frame prepared (and possibly registered) by KISS-ICP, not yet committed.
+
+    Attributes:
+        T_world_lidar: (4, 4) KISS-ICP's estimate (the prediction when ``registered`` is False).
+        T_prediction: (4, 4) constant-velocity prediction ``last_pose @ last_delta`` used as initial guess.
+        frame_downsample: (K, 3) float64 deskewed scan at voxel_size/2, LiDAR frame (what enters the map).
+        source: (S, 3) float64 points used for registration (voxel_size*1.5), LiDAR frame.
+        threshold_m: adaptive correspondence threshold sigma at this frame [m].
+        registered: whether ICP against the local map ran.
+    """
+
+    T_world_lidar: Array
+    T_prediction: Array
+    frame_downsample: Array
+    source: Array
+    threshold_m: float
+    registered: bool
+
+
+class KissOdometry:
+    """KISS-ICP odometry with an externally correctable pose (see module docstring).
+
+    Args:
+        config: KISS-ICP settings (``odometry.kiss_icp``).
+        T_world_lidar_initial: (4, 4) pose of the first frame (identity by default).
+    """
+
+    def __init__(self, config: KissIcpConfig | None = None, T_world_lidar_initial: Array | None = None) -> None:
+        from kiss_icp.kiss_icp import KissICP
+
+        self.config = config or KissIcpConfig()
+        self._kiss = KissICP(make_kiss_config(self.config))
+        if T_world_lidar_initial is not None:
+            self._kiss.last_pose = np.asarray(T_world_lidar_initial, dtype=np.float64).copy()
+        self._pending: KissEstimate | None = None
+        self._n_frames = 0
+        self._correct_kitti = None
+        if self.config.correct_kitti_scan:
+            from kiss_icp.pybind import kiss_icp_pybind
+
+            self._correct_kitti = lambda p: np.asarray(
+                kiss_icp_pybind._correct_kitti_scan(kiss_icp_pybind._Vector3dVector(p))
+            )
+
+    # ---------------------------------------------------------------- state
+    @property
+    def n_frames(self) -> int:
+        """Frames committed to the map so far (plus one when a frame is pending)."""
+        return self._n_frames + (1 if self._pending is not None else 0)
+
+    @property
+    def T_world_lidar(self) -> Array:
+        """(4, 4) pose of the latest frame (the pending one if any)."""
+        if self._pending is not None:
+            return self._pending.T_world_lidar.copy()
+        return np.array(self._kiss.last_pose, dtype=np.float64)
+
+    @property
+    def has_pending(self) -> bool:
+        return self._pending is not None
+
+    def predict(self) -> Array:
+        """(4, 4) constant-velocity prediction of the next frame's ``T_world_lidar``."""
+        self.flush()
+        return np.asarray(self._kiss.last_pose @ self._kiss.last_delta, dtype=np.float64)
+
+    def last_delta(self) -> Array:
+        """(4, 4) motion of the latest committed frame ``T_prev_curr`` (the motion model)."""
+        self.flush()
+        return np.array(self._kiss.last_delta, dtype=np.float64)
+
+    def local_map_points(self) -> Array:
+        """(P, 3) points of the local map [m] in the world frame (commits a pending frame first)."""
+        self.flush()
+        return np.asarray(self._kiss.local_map.point_cloud(), dtype=np.float64).reshape(-1, 3)
+
+    # ---------------------------------------------------------------- steps
+    def _frame(self, points: NDArray[np.floating], timestamps: NDArray[np.floating] | None):
+        pts = np.asarray(points)
+        if pts.ndim != 2 or pts.shape[1] < 3:
+            raise RegistrationError(f"KISS-ICP needs (N, 3+) points, got shape {pts.shape}")
+        xyz = np.ascontiguousarray(pts[:, :3], dtype=np.float64)
+        keep = np.isfinite(xyz).all(axis=1)
+        xyz = xyz[keep]
+        if self._correct_kitti is not None and xyz.shape[0]:
+            xyz = self._correct_kitti(xyz)
+        ts = np.zeros(0, dtype=np.float64)
+        if timestamps is not None and self.config.deskew:
+            t = np.asarray(timestamps, dtype=np.float64).reshape(-1)
+            if t.shape[0] != pts.shape[0]:
+                log.warning("KISS-ICP: %d timestamps for %d points; deskew skipped", t.shape[0], pts.shape[0])
+            else:
+                t = t[keep]
+                if t.size and np.isfinite(t).all() and np.ptp(t) > 0:
+                    ts = t
+                else:
+                    # constant timestamps with deskew on abort inside kiss-icp: never pass them
+                    log.warning("KISS-ICP: per-point timestamps are constant or non-finite; deskew skipped")
+        return xyz, ts
+
+    def _prepare(self, points, timestamps, run_icp: bool) -> KissEstimate:
+        k = self._kiss
+        xyz, ts = self._frame(points, timestamps)
+        pred = np.asarray(k.last_pose @ k.last_delta, dtype=np.float64)
+        sigma = float(k.adaptive_threshold.get_threshold())
+        if xyz.shape[0] == 0:
+            empty = np.zeros((0, 3))
+            return KissEstimate(pred, pred, empty, empty, sigma, False)
+        frame = k.preprocessor.preprocess(xyz, ts, k.last_delta)
+        source, frame_downsample = k.voxelize(frame)
+        source = np.asarray(source, dtype=np.float64).reshape(-1, 3)
+        frame_downsample = np.asarray(frame_downsample, dtype=np.float64).reshape(-1, 3)
+        T = pred
+        registered = False
+        if run_icp and source.shape[0] > 0:
+            T = np.asarray(
+                k.registration.align_points_to_map(
+                    points=source,
+                    voxel_map=k.local_map,
+                    initial_guess=pred,
+                    max_correspondance_distance=3 * sigma,
+                    kernel=sigma,
+                ),
+                dtype=np.float64,
+            )
+            registered = True
+        return KissEstimate(T, pred, frame_downsample, source, sigma, registered)
+
+    def estimate(self, points: NDArray[np.floating], timestamps: NDArray[np.floating] | None = None) -> KissEstimate:
+        """KISS-ICP's estimate for a new scan without changing any state (a pending frame is committed first).
+
+        Args:
+            points: (N, 3+) scan [m] in its LiDAR frame.
+            timestamps: (N,) per-point times (used only with ``deskew``; constant ones are ignored).
+        """
+        self.flush()
+        return self._prepare(points, timestamps, run_icp=True)
+
+    def commit(self, estimate: KissEstimate, T_world_lidar: Array | None = None) -> None:
+        """Run KISS-ICP's update step for ``estimate`` at ``T_world_lidar`` (default: the estimate's own pose).
+
+        Updates the adaptive threshold with ``inv(prediction) @ T``, inserts the scan into the local map at
+        ``T`` (and drops voxels beyond max range), and sets ``last_delta``/``last_pose`` so the next
+        prediction continues from ``T``.
+        """
+        if self._pending is not None and estimate is not self._pending:
+            self.flush()
+        self._pending = None
+        k = self._kiss
+        T = estimate.T_world_lidar if T_world_lidar is None else np.asarray(T_world_lidar, dtype=np.float64)
+        if T.shape != (4, 4) or not bool(is_se3(T)):
+            raise RegistrationError("KISS-ICP correction: T_world_lidar must be a finite (4, 4) rigid transform")
+        k.adaptive_threshold.update_model_deviation(se3_inverse(estimate.T_prediction) @ T)
+        if estimate.frame_downsample.shape[0]:
+            k.local_map.update(estimate.frame_downsample, T)
+        k.last_delta = se3_inverse(k.last_pose) @ T
+        k.last_pose = T.copy()
+        self._n_frames += 1
+
+    def flush(self) -> None:
+        """Commit a pending frame at KISS-ICP's own estimate (no-op without one)."""
+        if self._pending is not None:
+            pending, self._pending = self._pending, None
+            self.commit(pending)
+
+    def register(self, points: NDArray[np.floating], timestamps: NDArray[np.floating] | None = None) -> Array:
+        """Plain KISS-ICP step: estimate ``T_world_lidar`` of a new scan; the frame stays pending.
+
+        The pending frame is committed at this estimate on the next :meth:`register` / :meth:`flush` (same
+        result as ``KissICP.register_frame``), or at another pose by :meth:`correct`.
+
+        Returns:
+            (4, 4) float64 ``T_world_lidar`` of the scan.
+        """
+        self.flush()
+        self._pending = self._prepare(points, timestamps, run_icp=True)
+        return self._pending.T_world_lidar.copy()
+
+    def correct(
+        self,
+        T_world_lidar_chosen: Array,
+        points: NDArray[np.floating] | None = None,
+        timestamps: NDArray[np.floating] | None = None,
+    ) -> None:
+        """Set the pose of the latest frame to an externally chosen one and update map and motion model.
+
+        Args:
+            T_world_lidar_chosen: (4, 4) pose the front end chose for the frame.
+            points: the frame's scan when it was NOT passed to :meth:`register` (it is then voxelised and
+                inserted at the chosen pose without running ICP). Ignored when a frame is pending.
+            timestamps: per-point times for ``points`` (deskew only).
+
+        Raises:
+            RegistrationError: when there is neither a pending frame nor ``points``, or the pose is not SE(3).
+        """
+        if self._pending is not None:
+            self.commit(self._pending, T_world_lidar_chosen)
+            return
+        if points is None:
+            raise RegistrationError(
+                "KISS-ICP correction: no pending frame; call register(points) first or pass the frame's points"
+            )
+        self.commit(self._prepare(points, timestamps, run_icp=False), T_world_lidar_chosen)
+
+    def reset(self, T_world_lidar: Array | None = None) -> None:
+        """Clear the local map and motion model; the next frame starts at ``T_world_lidar`` (identity)."""
+        from kiss_icp.kiss_icp import KissICP
+
+        self._kiss = KissICP(self._kiss.config)
+        if T_world_lidar is not None:
+            self._kiss.last_pose = np.asarray(T_world_lidar, dtype=np.float64).copy()
+        self._pending = None
+        self._n_frames = 0
