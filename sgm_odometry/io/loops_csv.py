@@ -2,7 +2,7 @@
 
 Columns: ``query_frame, match_frame, accepted (0/1), score, n_matches, reason``, then the estimated
 ``T_match_query`` (maps points of the query scan into the match scan, LiDAR frames) as 12 row-major values
-``t00 .. t23`` (empty for a candidate rejected before a transform existed).
+``T00 .. T23`` (empty for a candidate rejected before a transform existed).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from sgm_odometry.errors import DataError
 
-_T_COLS = [f"t{r}{c}" for r in range(3) for c in range(4)]
+_T_COLS = [f"T{r}{c}" for r in range(3) for c in range(4)]
 COLUMNS = ["query_frame", "match_frame", "accepted", "score", "n_matches", "reason", *_T_COLS]
 
 
@@ -66,7 +66,7 @@ def read_loops_csv(path: Path | str) -> list[LoopRecord]:
         for line_no, row in enumerate(reader, start=2):
             try:
                 T = None
-                if row.get("t00"):
+                if row.get("T00"):
                     T = np.eye(4)
                     T[:3, :4] = np.array([float(row[c]) for c in _T_COLS]).reshape(3, 4)
                 out.append(
