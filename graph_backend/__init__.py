@@ -6,11 +6,19 @@ Pose3 sigmas are rotation first ``[rx, ry, rz, tx, ty, tz]``: build them with :f
 
 from graph_backend.errors import GraphBackendError
 from graph_backend.g2o import G2oGraph, read_g2o, write_g2o
-from graph_backend.noise import ROBUST_KERNELS, RobustKernel, diagonal_noise, pose3_sigmas, robust_noise
+from graph_backend.noise import (
+    DEFAULT_KERNEL_PARAM,
+    ROBUST_KERNELS,
+    RobustKernel,
+    diagonal_noise,
+    pose3_sigmas,
+    robust_noise,
+)
 from graph_backend.pose_graph import CHI2_6DOF_999_SQRT, LoopHandle, LoopResidual, PoseGraph
 
 __all__ = [
     "CHI2_6DOF_999_SQRT",
+    "DEFAULT_KERNEL_PARAM",
     "G2oGraph",
     "GraphBackendError",
     "LoopHandle",

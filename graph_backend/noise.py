@@ -21,6 +21,12 @@ RobustKernel = Literal["none", "cauchy", "huber"]
 
 ROBUST_KERNELS: tuple[str, ...] = ("none", "cauchy", "huber")
 
+DEFAULT_KERNEL_PARAM: float = 3.0
+"""Default kernel ``k`` (whitened sigmas). On the 2-lap square test scenario, Cauchy k=1 let LM settle in
+minima that down-weighted 4-7 of 16 *true* loops (whitened residuals up to 17) and iSAM2 differed from batch
+LM by up to 0.2 m; k=3 kept all true loops (residuals <= 2.3) while a planted 2 m false loop still got
+weight < 0.01 and a 56 m one < 2e-6."""
+
 
 def _as3(value: float | Sequence[float] | np.ndarray, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
@@ -74,7 +80,7 @@ def diagonal_noise(sigmas: np.ndarray | Sequence[float]) -> gtsam.noiseModel.Dia
 def robust_noise(
     sigmas: np.ndarray | Sequence[float],
     kernel: RobustKernel = "cauchy",
-    kernel_param: float = 1.0,
+    kernel_param: float = DEFAULT_KERNEL_PARAM,
 ) -> gtsam.noiseModel.Base:
     """Pose3 noise model with an M-estimator on top of a diagonal Gaussian.
 

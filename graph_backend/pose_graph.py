@@ -27,7 +27,14 @@ import numpy as np
 
 from graph_backend.errors import GraphBackendError
 from graph_backend.g2o import write_g2o
-from graph_backend.noise import RobustKernel, check_sigmas, diagonal_noise, pose3_sigmas, robust_noise
+from graph_backend.noise import (
+    DEFAULT_KERNEL_PARAM,
+    RobustKernel,
+    check_sigmas,
+    diagonal_noise,
+    pose3_sigmas,
+    robust_noise,
+)
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +103,22 @@ def _as_pose3(T: np.ndarray, name: str) -> gtsam.Pose3:
     return gtsam.Pose3(gtsam.Rot3(R), M[:3, 3].copy())
 
 
+def _values_to_array(values: gtsam.Values) -> np.ndarray:
+    """All Pose3 values, in ascending key order, as (N,4,4) float64 (one C++ call, no per-pose loop)."""
+    flat = np.asarray(gtsam.utilities.extractPose3(values), dtype=np.float64).reshape(-1, 12)
+    out = np.zeros((len(flat), 4, 4), dtype=np.float64)
+    out[:, :3, :3] = flat[:, :9].reshape(-1, 3, 3)  # rotation row-major, then translation
+    out[:, :3, 3] = flat[:, 9:]
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def _first_line(exc: BaseException) -> str:
+    """First non-empty lines of a (multi-line) gtsam exception message, joined into one line."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return " ".join(lines[:2]) if lines else type(exc).__name__
+
+
 def _check_key(key: int, name: str) -> int:
     k = int(key)
     if k != key or k < 0:
@@ -133,9 +156,10 @@ class PoseGraph:
         relinearize_skip: int = 1,
         loop_iterations: int = 3,
     ) -> None:
-        self._prior_sigmas = (
-            pose3_sigmas(rot_rad=1e-6, trans_m=1e-6) if prior_sigmas is None else check_sigmas(prior_sigmas, "prior_sigmas")
-        )
+        if prior_sigmas is None:
+            self._prior_sigmas = pose3_sigmas(rot_rad=1e-6, trans_m=1e-6)
+        else:
+            self._prior_sigmas = check_sigmas(prior_sigmas, "prior_sigmas")
         if relinearize_skip < 1 or loop_iterations < 0 or not relinearize_threshold > 0.0:
             raise GraphBackendError(
                 "PoseGraph: need relinearize_threshold > 0, relinearize_skip >= 1, loop_iterations >= 0"
@@ -151,13 +175,23 @@ class PoseGraph:
         self._pending_values = gtsam.Values()
         self._pending_remove: list[int] = []
         self._initial = gtsam.Values()  # dead-reckoning guesses, as inserted
-        self._estimate = gtsam.Values()  # latest optimised values (iSAM2 or batch)
+        self._estimate_vals = gtsam.Values()  # latest optimised values (iSAM2 or batch)
+        self._isam_dirty = False  # iSAM2 has updated since _estimate_vals was computed
         self._keys: set[int] = set()
 
     # ------------------------------------------------------------------ building
+    def _estimate(self) -> gtsam.Values:
+        """Latest optimised values; iSAM2's full estimate is computed lazily (it costs O(N))."""
+        if self._isam_dirty and self._isam is not None:
+            self._estimate_vals = self._isam.calculateEstimate()
+            self._isam_dirty = False
+        return self._estimate_vals
+
     def _value(self, key: int) -> gtsam.Pose3:
-        if self._estimate.exists(key):
-            return self._estimate.atPose3(key)
+        if self._isam_dirty and self._isam is not None and self._isam.valueExists(key):
+            return self._isam.calculateEstimatePose3(key)  # one variable, no full estimate
+        if self._estimate_vals.exists(key):
+            return self._estimate_vals.atPose3(key)
         return self._pending_values.atPose3(key)
 
     def _insert(self, key: int, pose: gtsam.Pose3) -> None:
@@ -227,7 +261,7 @@ class PoseGraph:
         T_i_j: np.ndarray,
         sigmas: np.ndarray,
         kernel: RobustKernel = "cauchy",
-        kernel_param: float = 1.0,
+        kernel_param: float = DEFAULT_KERNEL_PARAM,
     ) -> LoopHandle:
         """Add a loop edge between two frames already in the graph, with a robust kernel.
 
@@ -272,20 +306,28 @@ class PoseGraph:
         return self._loops[handle.index]
 
     # ------------------------------------------------------------------ optimisation
-    def update(self) -> np.ndarray:
+    def update(self, return_poses: bool = True) -> np.ndarray | None:
         """One incremental iSAM2 step with everything added since the last call.
 
-        Runs ``loop_iterations`` extra iSAM2 iterations when loops were added or removed.
+        Runs ``loop_iterations`` extra iSAM2 iterations when loops were added or removed. iSAM2 uses QR
+        factorisation: Cholesky hit "indeterminant linear system" on long odometry-only chains (a 4.5 km
+        straight chain failed near frame 1700 even with a loose prior). After a :class:`GraphBackendError`
+        from here the iSAM2 state is undefined: rebuild the graph.
+
+        Args:
+            return_poses: return the full estimate. Computing it costs O(N) (about 2 ms at 4500 poses);
+                a per-frame caller can pass False and read :meth:`pose` for the newest frame (cheap).
 
         Returns:
-            ``(N,4,4)`` float64 current estimate ``T_world_frame`` in :meth:`keys` order.
+            ``(N,4,4)`` float64 current estimate ``T_world_frame`` in :meth:`keys` order, or None.
         """
         if not self._pending and not self._pending_remove and self._isam is None:
-            return self.poses()
+            return self.poses() if return_poses else None
         if self._isam is None:
             params = gtsam.ISAM2Params()
             params.setRelinearizeThreshold(self._relin_threshold)
             params.relinearizeSkip = self._relin_skip
+            params.setFactorization("QR")
             self._isam = gtsam.ISAM2(params)
         graph = gtsam.NonlinearFactorGraph()
         for factor, _ in self._pending:
@@ -301,10 +343,13 @@ class PoseGraph:
             if loops_changed:
                 for _ in range(self._loop_iterations):
                     self._isam.update()
-            self._estimate = self._isam.calculateEstimate()
+            self._isam_dirty = True
         except RuntimeError as exc:  # gtsam raises IndeterminantLinearSystemException etc. as RuntimeError
-            raise GraphBackendError(f"iSAM2 update failed ({exc}); is every frame connected to the first pose?") from exc
-        return self.poses()
+            raise GraphBackendError(
+                f"iSAM2 update failed ({_first_line(exc)}); check that every frame is connected to the first pose"
+                " and that sigmas are not extreme"
+            ) from exc
+        return self.poses() if return_poses else None
 
     def _all_factors(self) -> gtsam.NonlinearFactorGraph:
         graph = gtsam.NonlinearFactorGraph()
@@ -316,8 +361,11 @@ class PoseGraph:
         return graph
 
     def _current_values(self) -> gtsam.Values:
-        vals = gtsam.Values(self._estimate)
-        for k in self._keys:
+        """Latest estimate plus the initial guesses of nodes added since (a copy when those exist)."""
+        if self._pending_values.empty():
+            return self._estimate()
+        vals = gtsam.Values(self._estimate())
+        for k in self._pending_values.keys():
             if not vals.exists(k):
                 vals.insert(k, self._pending_values.atPose3(k))
         return vals
@@ -342,7 +390,7 @@ class PoseGraph:
         """
         if not self._keys:
             return self.poses()
-        initial = gtsam.Values(self._initial) if from_dead_reckoning else self._current_values()
+        initial = gtsam.Values(self._initial if from_dead_reckoning else self._current_values())
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(int(max_iterations))
         params.setRelativeErrorTol(float(relative_error_tol))
@@ -351,11 +399,16 @@ class PoseGraph:
             optimizer = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
             result = optimizer.optimize()
         except RuntimeError as exc:
-            raise GraphBackendError(f"batch LM failed ({exc}); is every frame connected to the first pose?") from exc
+            raise GraphBackendError(
+                f"batch LM failed ({_first_line(exc)}); check that every frame is connected to the first pose"
+            ) from exc
         log.info(
-            "batch LM: %d iterations, error %.4g -> %.4g", optimizer.iterations(), graph.error(initial), graph.error(result)
+            "batch LM: %d iterations, error %.4g -> %.4g",
+            optimizer.iterations(),
+            graph.error(initial),
+            graph.error(result),
         )
-        self._estimate = result
+        self._estimate_vals, self._isam_dirty = result, False
         return self.poses()
 
     # ------------------------------------------------------------------ results
@@ -368,11 +421,7 @@ class PoseGraph:
 
         Nodes added since the last :meth:`update` hold their initial guess.
         """
-        keys = sorted(self._keys)
-        out = np.empty((len(keys), 4, 4), dtype=np.float64)
-        for n, k in enumerate(keys):
-            out[n] = self._value(k).matrix()
-        return out
+        return _values_to_array(self._current_values())
 
     def pose(self, key: int) -> np.ndarray:
         """(4,4) float64 current ``T_world_frame`` of one frame."""
@@ -444,7 +493,6 @@ class PoseGraph:
         the robust kernels are not representable in plain g2o and are not written (loops keep their
         Gaussian sigmas).
         """
-        keys = sorted(self._keys)
         vals = self._current_values()
         edges, T, info = [], [], []
         factors: list[tuple[gtsam.BetweenFactorPose3, gtsam.noiseModel.Diagonal]] = [
@@ -457,8 +505,8 @@ class PoseGraph:
             info.append(np.diag(1.0 / np.asarray(noise.sigmas(), dtype=np.float64) ** 2))
         write_g2o(
             path,
-            np.array(keys, dtype=np.int64),
-            np.array([vals.atPose3(k).matrix() for k in keys]).reshape(-1, 4, 4),
+            self.keys(),
+            _values_to_array(vals),
             np.array(edges, dtype=np.int64).reshape(-1, 2),
             np.array(T, dtype=np.float64).reshape(-1, 4, 4),
             np.array(info, dtype=np.float64).reshape(-1, 6, 6),
