@@ -1,0 +1,108 @@
+"""Matplotlib plots for evaluation reports (Agg canvas, no pyplot state, no screen needed).
+
+- trajectory top view (camera frame: x right, z forward -> the x-z plane), GT vs several estimates;
+- devkit error vs segment length (t_err %, r_err deg/100 m) per method;
+- error over time: ATE per frame (under the chosen alignment) and per-frame RPE translation.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from sgm_odometry.errors import EvaluationError
+from sgm_odometry.evaluation.evaluate import MethodEvaluation
+
+
+def _figure(w: float, h: float, rows: int = 1, cols: int = 1):  # type: ignore[no-untyped-def]
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(w, h), dpi=110)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(rows, cols, squeeze=False)
+    return fig, axes
+
+
+def _save(fig, path: Path) -> Path:  # type: ignore[no-untyped-def]
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, bbox_inches="tight")
+    except OSError as err:
+        raise EvaluationError(f"{path}: cannot write plot ({err.strerror})") from None
+    return path
+
+
+def plot_trajectories(methods: list[MethodEvaluation], path: Path, sequence_index: int = 0) -> Path:
+    """Top view (x-z) of GT and every method's estimate (aligned as each method's ``align``) for one sequence."""
+    fig, ax = _figure(7, 7)
+    a = ax[0, 0]
+    s0 = methods[0].sequences[sequence_index]
+    g = s0.pair.gt_poses[:, :3, 3]
+    a.plot(g[:, 0], g[:, 2], "k-", lw=1.6, label="ground truth")
+    a.plot(g[:1, 0], g[:1, 2], "ks", ms=7, label="start")
+    for m in methods:
+        s = m.sequences[sequence_index]
+        e = s.ate[m.align].aligned(s.pair.est_poses)[:, :3, 3]
+        a.plot(e[:, 0], e[:, 2], lw=1.0, label=f"{m.name} ({m.align})")
+    a.set_xlabel("x [m]")
+    a.set_ylabel("z [m]")
+    a.set_aspect("equal", adjustable="datalim")
+    a.grid(alpha=0.3)
+    a.legend(loc="best", fontsize=8)
+    a.set_title(f"Trajectory top view {s0.sequence}".strip())
+    return _save(fig, path)
+
+
+def plot_error_vs_length(methods: list[MethodEvaluation], path: Path) -> Path:
+    """Devkit translation [%] and rotation [deg/100 m] error per segment length, one line per method."""
+    fig, ax = _figure(10, 4, 1, 2)
+    for m in methods:
+        if m.kitti is None:
+            continue
+        L = np.array([r["length_m"] for r in m.kitti.per_length])
+        t = np.array([r["t_err_pct"] for r in m.kitti.per_length], dtype=float)
+        r = np.array([r["r_err_deg_per_100m"] for r in m.kitti.per_length], dtype=float)
+        ax[0, 0].plot(L, t, "o-", label=m.name)
+        ax[0, 1].plot(L, r, "o-", label=m.name)
+    ax[0, 0].set_ylabel("translation error [%]")
+    ax[0, 1].set_ylabel("rotation error [deg/100 m]")
+    for a in ax[0]:
+        a.set_xlabel("segment length [m]")
+        a.set_ylim(bottom=0)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_error_over_time(methods: list[MethodEvaluation], path: Path, sequence_index: int = 0) -> Path:
+    """ATE per frame (method's alignment) and 1-frame RPE translation over time (or frame index)."""
+    fig, ax = _figure(10, 6, 2, 1)
+    xlabel = "frame"
+    for m in methods:
+        s = m.sequences[sequence_index]
+        ts = s.pair.timestamps_s
+        x = ts - ts[0] if ts is not None else s.pair.frame_indices.astype(float)
+        xlabel = "time [s]" if ts is not None else "frame"
+        ax[0, 0].plot(x, s.ate[m.align].errors_m, lw=0.9, label=f"{m.name} ({m.align})")
+        ax[1, 0].plot(x[1:], s.rpe_1f.trans_m, lw=0.7, label=m.name)
+    ax[0, 0].set_ylabel("ATE [m]")
+    ax[1, 0].set_ylabel("RPE 1 frame [m]")
+    for a in ax[:, 0]:
+        a.set_xlabel(xlabel)
+        a.grid(alpha=0.3)
+        a.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def write_plots(methods: list[MethodEvaluation], out_dir: Path) -> list[Path]:
+    """All report plots into ``out_dir``; per sequence for the trajectory and time plots. Returns the paths."""
+    paths = [plot_error_vs_length(methods, out_dir / "error_vs_length.png")]
+    n = len(methods[0].sequences)
+    for k in range(n):
+        tag = methods[0].sequences[k].sequence or ("" if n == 1 else str(k))
+        sfx = f"_{tag}" if tag else ""
+        paths.append(plot_trajectories(methods, out_dir / f"trajectory{sfx}.png", k))
+        paths.append(plot_error_over_time(methods, out_dir / f"error_over_time{sfx}.png", k))
+    return paths
