@@ -1,0 +1,41 @@
+"""Loop closure: keyframes, rotation-invariant instance-graph retrieval, geometric verification.
+
+``keyframes`` (selection, :class:`Keyframe`, :class:`KeyframeDatabase`), ``descriptor`` (global and
+per-instance descriptors, correspondence proposals), ``detector`` (:class:`LoopDetector`) and ``verify``
+(:class:`GeometricVerifier`, imports open3d: import it explicitly).
+"""
+
+from sgm_odometry.loop_closure.descriptor import (
+    DescriptorParams,
+    GraphDescriptor,
+    compute_descriptor,
+    propose_correspondences,
+    similarity,
+    similarity_matrix,
+)
+from sgm_odometry.loop_closure.detector import LoopCandidate, LoopDetection, LoopDetector, LoopResult
+from sgm_odometry.loop_closure.keyframes import (
+    Keyframe,
+    KeyframeDatabase,
+    KeyframeSelector,
+    downsample_scan,
+    make_keyframe,
+)
+
+__all__ = [
+    "DescriptorParams",
+    "GraphDescriptor",
+    "Keyframe",
+    "KeyframeDatabase",
+    "KeyframeSelector",
+    "LoopCandidate",
+    "LoopDetection",
+    "LoopDetector",
+    "LoopResult",
+    "compute_descriptor",
+    "downsample_scan",
+    "make_keyframe",
+    "propose_correspondences",
+    "similarity",
+    "similarity_matrix",
+]

@@ -1,0 +1,195 @@
+"""Loop detection: retrieve candidates for a keyframe by descriptor (plus an optional odometry radius), verify.
+
+Candidates for a query keyframe are keyframes at least ``min_frame_gap`` frames older that are
+
+* among the ``top_k`` most similar by global descriptor (with similarity >= ``min_similarity``), OR
+* within ``radius_m`` of the query's odometry position (current database poses; at most ``radius_top_k``,
+  most similar first; ``radius_m = 0`` turns this source off).
+
+Retrieval never needs the poses, so drifted and reverse-direction revisits are found. Candidates are
+verified most similar first by an injected ``verify(query, candidate) -> VerificationResult`` callable
+(default: :class:`~sgm_odometry.loop_closure.verify.GeometricVerifier`); at most ``max_verifications`` per
+query, stopping after ``max_accepted`` accepted loops. Every verified candidate is returned, accepted or
+rejected with its reason.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Callable, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sgm_odometry.config import LoopClosureConfig
+from sgm_odometry.loop_closure.keyframes import Keyframe, KeyframeDatabase
+
+if TYPE_CHECKING:
+    from sgm_odometry.loop_closure.verify import VerificationResult
+    from sgm_odometry.io.loops_csv import LoopRecord
+
+log = logging.getLogger(__name__)
+
+VerifyFn = Callable[[Keyframe, Keyframe], "VerificationResult"]
+CandidateSource = Literal["descriptor", "radius", "both"]
+
+
+@dataclass(frozen=True)
+class LoopCandidate:
+    """A retrieved (query, candidate) keyframe pair before verification.
+
+    Attributes:
+        query_keyframe, candidate_keyframe: keyframe ids (``candidate_keyframe`` in the database).
+        query_frame, candidate_frame: their frame indices.
+        similarity: global descriptor similarity in [0, 1].
+        source: how it was retrieved: ``descriptor``, ``radius`` or ``both``.
+        odometry_distance_m: distance of the two keyframes' current pose estimates [m].
+    """
+
+    query_keyframe: int
+    candidate_keyframe: int
+    query_frame: int
+    candidate_frame: int
+    similarity: float
+    source: CandidateSource
+    odometry_distance_m: float
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    """A verified candidate. ``verification.T_candidate_query`` is the loop edge when accepted."""
+
+    candidate: LoopCandidate
+    verification: "VerificationResult"
+
+    @property
+    def accepted(self) -> bool:
+        return bool(self.verification.accepted)
+
+    def to_record(self) -> "LoopRecord":
+        """The row for ``loops.csv`` (:class:`sgm_odometry.io.loops_csv.LoopRecord`; match = candidate)."""
+        from sgm_odometry.io.loops_csv import LoopRecord
+
+        v = self.verification
+        return LoopRecord(
+            query_frame=self.candidate.query_frame,
+            match_frame=self.candidate.candidate_frame,
+            accepted=bool(v.accepted),
+            score=float(v.score),
+            n_matches=int(v.n_matches),
+            reason=f"{v.reason} (sim {self.candidate.similarity:.3f}, {self.candidate.source})",
+            T_match_query=v.T_candidate_query,
+        )
+
+
+@dataclass(frozen=True)
+class LoopDetection:
+    """All loop decisions for one query keyframe.
+
+    Attributes:
+        query_frame: the query's frame index.
+        candidates: every retrieved candidate, in verification order (most similar first); those beyond
+            ``max_verifications`` or after ``max_accepted`` acceptances were not verified.
+        accepted: verified and accepted.
+        rejected: verified and rejected (reason in ``verification.reason``).
+    """
+
+    query_frame: int
+    candidates: tuple[LoopCandidate, ...]
+    accepted: tuple[LoopResult, ...]
+    rejected: tuple[LoopResult, ...]
+
+
+class LoopDetector:
+    """Retrieves and verifies loop candidates against a :class:`KeyframeDatabase`.
+
+    Args:
+        config: loop-closure settings.
+        database: the keyframes (the query may already be in it; it is excluded by ``min_frame_gap``).
+        verify: ``verify(query, candidate) -> VerificationResult``; None builds the default
+            :class:`~sgm_odometry.loop_closure.verify.GeometricVerifier` (open3d ICP) on first use.
+    """
+
+    def __init__(
+        self, config: LoopClosureConfig | None = None, database: KeyframeDatabase | None = None, verify: VerifyFn | None = None
+    ) -> None:
+        self.config = config or LoopClosureConfig()
+        self.database = database if database is not None else KeyframeDatabase()
+        self._verify = verify
+
+    @property
+    def verify(self) -> VerifyFn:
+        if self._verify is None:
+            from sgm_odometry.loop_closure.verify import GeometricVerifier
+
+            self._verify = GeometricVerifier(self.config.verify, self.config.descriptor)
+        return self._verify
+
+    def candidates(self, query: Keyframe, T_world_query: NDArray[np.float64] | None = None) -> list[LoopCandidate]:
+        """Retrieve candidates for ``query`` (see the module docstring), most similar first.
+
+        Args:
+            query: the query keyframe.
+            T_world_query: (4, 4) current pose of the query for the radius source (None: ``query.T_world_lidar``).
+        """
+        cfg = self.config
+        db = self.database
+        n = len(db)
+        if n == 0:
+            return []
+        frames = db.frame_indices
+        eligible = np.flatnonzero(frames <= query.frame_index - cfg.min_frame_gap)
+        if eligible.size == 0:
+            return []
+        sims_all = db.similarities(query.descriptor.global_vec)
+        sims = sims_all[eligible]
+        T_q = np.asarray(query.T_world_lidar if T_world_query is None else T_world_query, dtype=np.float64)
+        dist = np.linalg.norm(db.poses[eligible, :3, 3] - T_q[:3, 3], axis=1)
+
+        order = np.argsort(-sims, kind="stable")
+        by_desc = order[sims[order] >= cfg.min_similarity][: cfg.top_k]
+        by_radius = np.zeros(0, dtype=np.int64)
+        if cfg.radius_m > 0 and cfg.radius_top_k > 0:
+            near = order[dist[order] <= cfg.radius_m]
+            by_radius = near[: cfg.radius_top_k]
+        chosen = np.union1d(by_desc, by_radius)
+        chosen = chosen[np.argsort(-sims[chosen], kind="stable")]
+        desc_set, rad_set = set(by_desc.tolist()), set(by_radius.tolist())
+        out = []
+        for c in chosen.tolist():
+            src: CandidateSource = "both" if (c in desc_set and c in rad_set) else ("descriptor" if c in desc_set else "radius")
+            kid = int(eligible[c])
+            out.append(
+                LoopCandidate(
+                    query_keyframe=int(query.keyframe_id),
+                    candidate_keyframe=kid,
+                    query_frame=int(query.frame_index),
+                    candidate_frame=int(frames[kid]),
+                    similarity=float(sims[c]),
+                    source=src,
+                    odometry_distance_m=float(dist[c]),
+                )
+            )
+        return out
+
+    def detect(self, query: Keyframe, T_world_query: NDArray[np.float64] | None = None) -> LoopDetection:
+        """Retrieve candidates for ``query`` and verify them; returns accepted and rejected loops."""
+        cands = self.candidates(query, T_world_query) if self.config.enabled else []
+        accepted: list[LoopResult] = []
+        rejected: list[LoopResult] = []
+        for c in cands[: self.config.max_verifications]:
+            res = self.verify(query, self.database[c.candidate_keyframe])
+            lr = LoopResult(c, res)
+            if res.accepted:
+                accepted.append(lr)
+                log.info(
+                    "loop accepted: frame %d -> %d (sim %.3f, %s, score %.3f)",
+                    c.query_frame, c.candidate_frame, c.similarity, c.source, res.score,
+                )
+                if len(accepted) >= self.config.max_accepted:
+                    break
+            else:
+                rejected.append(lr)
+                log.debug("loop rejected: frame %d -> %d: %s", c.query_frame, c.candidate_frame, res.reason)
+        return LoopDetection(query.frame_index, tuple(cands), tuple(accepted), tuple(rejected))

@@ -1,0 +1,149 @@
+"""Geometric verification of loop candidates, independent of the learned matcher.
+
+:class:`GeometricVerifier` registers a query keyframe against a candidate keyframe from scratch (no
+odometry prior, so drifted and reverse-direction revisits work):
+
+1. correspondences: proposed from the per-instance descriptors
+   (:func:`~sgm_odometry.loop_closure.descriptor.propose_correspondences`), or given by the caller
+   (e.g. DeepSGM matches, :meth:`GeometricVerifier.verify_matches`);
+2. coarse: RANSAC + Kabsch on the matched centroids (``sgm_odometry.registration.coarse.register_instances``);
+3. fine: coarse-to-fine point-to-plane ICP on the stored downsampled scans
+   (``sgm_odometry.registration.fine.refine_icp``);
+4. verdict: RANSAC inliers, ICP fitness, structure overlap, inlier RMSE and how far ICP moved the RANSAC
+   estimate, each against a threshold of :class:`~sgm_odometry.config.LoopVerifyConfig`.
+
+Frames: query = source, candidate = target; ``T_candidate_query`` maps query LiDAR points into the
+candidate's LiDAR frame (the loop edge between the two keyframe poses).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sgm_odometry.config import LoopDescriptorConfig, LoopVerifyConfig
+from sgm_odometry.loop_closure.descriptor import DescriptorParams, propose_correspondences
+from sgm_odometry.loop_closure.keyframes import Keyframe
+from sgm_odometry.registration.coarse import register_instances
+from sgm_odometry.registration.fine import PreparedCloud, prepare_cloud, refine_icp
+from sgm_odometry.types import Matches
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class VerificationResult:
+    """Outcome of verifying one (query, candidate) keyframe pair.
+
+    Attributes:
+        accepted: True when the pair is accepted as a loop.
+        T_candidate_query: (4, 4) float64 estimate mapping query LiDAR points into the candidate LiDAR frame,
+            or None when no transform was estimated (rejected before registration).
+        score: confidence in [0, 1] (ICP fitness for geometric verification; 0 when not registered).
+        reason: ``accepted`` or the first failed check with its numbers (e.g. ``low_fitness: 0.31 < 0.5``).
+        n_matches: correspondences that supported the transform (RANSAC inliers; 0 when none).
+        details: named numbers of the checks (``n_proposals``, ``coarse_inliers``, ``fitness``, ...).
+    """
+
+    accepted: bool
+    T_candidate_query: Array | None
+    score: float
+    reason: str
+    n_matches: int
+    details: dict[str, float] = field(default_factory=dict, compare=False)
+
+
+class GeometricVerifier:
+    """Default verify callable: descriptor-proposed correspondences + RANSAC/Kabsch + ICP + thresholds.
+
+    Callable as ``verifier(query, candidate) -> VerificationResult``. Keeps up to ``prepared_cache_size``
+    keyframe clouds prepared for ICP (voxel grids + normals), keyed by ``keyframe_id``.
+
+    Args:
+        config: verification settings.
+        descriptor_config: descriptor settings used for proposals (defaults when None).
+    """
+
+    def __init__(self, config: LoopVerifyConfig | None = None, descriptor_config: LoopDescriptorConfig | None = None) -> None:
+        self.config = config or LoopVerifyConfig()
+        self.params = DescriptorParams.from_config(descriptor_config or LoopDescriptorConfig())
+        self._cache: OrderedDict[int, PreparedCloud] = OrderedDict()
+
+    def _prepared(self, kf: Keyframe) -> PreparedCloud:
+        if kf.keyframe_id < 0:
+            return prepare_cloud(kf.scan_xyz_m, self.config.fine)
+        hit = self._cache.get(kf.keyframe_id)
+        if hit is not None:
+            self._cache.move_to_end(kf.keyframe_id)
+            return hit
+        pc = prepare_cloud(kf.scan_xyz_m, self.config.fine)
+        self._cache[kf.keyframe_id] = pc
+        while len(self._cache) > self.config.prepared_cache_size:
+            self._cache.popitem(last=False)
+        return pc
+
+    def propose(self, query: Keyframe, candidate: Keyframe) -> Matches:
+        """Descriptor-proposed correspondences (query instances X, candidate instances Y)."""
+        return propose_correspondences(
+            query.instances, query.descriptor, candidate.instances, candidate.descriptor, self.params
+        )
+
+    def __call__(self, query: Keyframe, candidate: Keyframe) -> VerificationResult:
+        return self.verify_matches(query, candidate, self.propose(query, candidate))
+
+    def verify_matches(self, query: Keyframe, candidate: Keyframe, matches: Matches) -> VerificationResult:
+        """Verify with given correspondences (``pairs[:, 0]`` query instances, ``pairs[:, 1]`` candidate ones)."""
+        cfg = self.config
+        details: dict[str, float] = {"n_proposals": float(len(matches))}
+        coarse = register_instances(query.instances, candidate.instances, matches, cfg.coarse)
+        details["coarse_inliers"] = float(coarse.n_inliers)
+        details["coarse_rmse_m"] = float(coarse.rmse_m)
+        if not coarse.success:
+            return VerificationResult(False, None, 0.0, f"coarse_failed: {coarse.reason}", 0, details)
+        if coarse.n_inliers < cfg.min_coarse_inliers:
+            return VerificationResult(
+                False,
+                coarse.T_target_source,
+                0.0,
+                f"few_coarse_inliers: {coarse.n_inliers} < {cfg.min_coarse_inliers}",
+                coarse.n_inliers,
+                details,
+            )
+        fine = refine_icp(self._prepared(query), self._prepared(candidate), coarse.T_target_source, cfg.fine)
+        details.update(
+            fitness=fine.fitness,
+            overlap_target=fine.overlap_target,
+            structure_overlap=fine.structure_overlap,
+            inlier_rmse_m=fine.inlier_rmse_m,
+            icp_delta_translation_m=fine.delta_translation_m,
+            icp_delta_rotation_deg=fine.delta_rotation_deg,
+        )
+        T = fine.T_target_source
+        n = coarse.n_inliers
+        checks = [
+            (not fine.ok, f"icp_failed: {fine.reason}"),
+            (fine.fitness < cfg.min_fitness, f"low_fitness: {fine.fitness:.3f} < {cfg.min_fitness}"),
+            (
+                fine.structure_overlap < cfg.min_structure_overlap,
+                f"low_structure_overlap: {fine.structure_overlap:.3f} < {cfg.min_structure_overlap}",
+            ),
+            (fine.inlier_rmse_m > cfg.max_rmse_m, f"high_rmse: {fine.inlier_rmse_m:.3f} m > {cfg.max_rmse_m}"),
+            (
+                fine.delta_translation_m > cfg.max_icp_translation_m,
+                f"icp_moved: {fine.delta_translation_m:.2f} m > {cfg.max_icp_translation_m}",
+            ),
+            (
+                fine.delta_rotation_deg > cfg.max_icp_rotation_deg,
+                f"icp_rotated: {fine.delta_rotation_deg:.2f} deg > {cfg.max_icp_rotation_deg}",
+            ),
+        ]
+        for failed, why in checks:
+            if failed:
+                return VerificationResult(False, T, float(fine.fitness), why, n, details)
+        return VerificationResult(True, T, float(fine.fitness), "accepted", n, details)
