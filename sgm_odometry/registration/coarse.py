@@ -19,6 +19,11 @@ from numpy.typing import NDArray
 
 from sgm_odometry.config import CoarseRegistrationConfig
 from sgm_odometry.registration._kabsch import kabsch_batched
+
+try:  # shared single-set weighted Kabsch (geometry layer); the batched local one scores the hypotheses
+    from sgm_odometry.geometry.umeyama import kabsch_umeyama as _kabsch_single
+except ImportError:  # pragma: no cover - until geometry/umeyama.py is merged
+    _kabsch_single = None
 from sgm_odometry.types import Instances, Matches
 
 log = logging.getLogger(__name__)
@@ -88,6 +93,25 @@ def off_axis_spread_m(points_m: Array) -> float:
     return float(s[1] / np.sqrt(p.shape[0])) if s.size > 1 else 0.0
 
 
+def loo_off_axis_spread_m(points_m: Array) -> float:
+    """Smallest off-axis RMS spread [m] of (K, 3) points after leaving any one point out (K >= 4).
+
+    A line of points plus one stray point has a large plain spread but a leave-one-out spread near zero:
+    the rotation about the line would hinge on a single correspondence. For K < 4 the plain spread.
+    """
+    p = np.asarray(points_m, dtype=np.float64)
+    k = p.shape[0]
+    if k < 4:
+        return off_axis_spread_m(p)
+    p = p - p.mean(axis=0)
+    n = k - 1
+    s1 = p.sum(axis=0)[None, :] - p  # (K,3) sums without point i
+    outer = p.T @ p  # (3,3)
+    cov = (outer[None] - p[:, :, None] * p[:, None, :]) / n - (s1[:, :, None] * s1[:, None, :]) / n**2
+    ev = np.linalg.eigvalsh(cov)  # ascending, (K,3)
+    return float(np.sqrt(max(ev[:, 1].min(), 0.0)))
+
+
 def _sample_triplets(n: int, n_hyp: int, rng: np.random.Generator) -> NDArray[np.int64]:
     """(H, 3) index triplets with distinct entries: all of them when C(n,3) <= n_hyp, else random ones."""
     if comb(n, 3) <= n_hyp:
@@ -114,6 +138,16 @@ def _residuals(T: Array, src: Array, dst: Array) -> Array:
     """(..., L) distances |T src - dst| for transforms (..., 4, 4) and points (L, 3)."""
     moved = np.einsum("...ij,lj->...li", T[..., :3, :3], src) + T[..., None, :3, 3]
     return np.linalg.norm(moved - dst, axis=-1)
+
+
+def _refit(src: Array, dst: Array, w: Array) -> Array:
+    """Weighted Kabsch on (K, 3) inliers (uniform weights when the scores sum to 0)."""
+    if w.sum() <= 0:
+        w = np.ones_like(w)
+    if _kabsch_single is not None:
+        T, _ = _kabsch_single(src, dst, weights=w, with_scale=False)
+        return np.asarray(T, dtype=np.float64)
+    return kabsch_batched(src, dst, w)
 
 
 def ransac_kabsch(
@@ -196,7 +230,7 @@ def ransac_kabsch(
     for _ in range(cfg.refit_iterations):
         if inl.size < 3 or off_axis_spread_m(src[inl]) < cfg.min_spread_m:
             break
-        T_new = kabsch_batched(src[inl], dst[inl], w[inl])
+        T_new = _refit(src[inl], dst[inl], w[inl])
         inl_new = np.flatnonzero(_residuals(T_new, src, dst) < thr)
         if inl_new.size < inl.size:
             break
@@ -216,10 +250,10 @@ def ransac_kabsch(
             n_hyp,
         )
         return res
-    inl_spread = min(off_axis_spread_m(src[inl]), off_axis_spread_m(dst[inl]))
+    inl_spread = min(loo_off_axis_spread_m(src[inl]), loo_off_axis_spread_m(dst[inl]))
     if inl_spread < cfg.min_spread_m:
         return _failure(
-            f"{REASON_COLLINEAR}: inlier centroids off-axis spread {inl_spread:.3f} m < min_spread_m "
+            f"{REASON_COLLINEAR}: inlier centroids off-axis spread (leave-one-out) {inl_spread:.3f} m < min_spread_m "
             f"{cfg.min_spread_m}",
             n,
             n_hyp,

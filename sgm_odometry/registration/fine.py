@@ -116,7 +116,7 @@ def prepare_cloud(points: NDArray[np.floating], config: FineRegistrationConfig |
         voxel_sizes_m=tuple(float(v) for v in cfg.voxel_sizes_m),
         fine_xyz_m=fxyz,
         fine_normals=fn,
-        tree=cKDTree(fxyz if fxyz.shape[0] else np.zeros((1, 3)) + np.inf),
+        tree=cKDTree(fxyz if fxyz.shape[0] else np.full((1, 3), 1e12)),
         n_raw_points=n_raw,
     )
 
