@@ -423,6 +423,10 @@ class PoseGraph:
         """
         return _values_to_array(self._current_values())
 
+    def initial_poses(self) -> np.ndarray:
+        """``(N,4,4)`` float64 initial guesses as inserted (odometry chained, i.e. dead reckoning), in :meth:`keys` order."""
+        return _values_to_array(self._initial)
+
     def pose(self, key: int) -> np.ndarray:
         """(4,4) float64 current ``T_world_frame`` of one frame."""
         k = _check_key(key, "pose key")
