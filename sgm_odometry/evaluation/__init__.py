@@ -17,7 +17,7 @@ from sgm_odometry.evaluation.kitti_metric import (
     summarize_segments,
     trajectory_distances_m,
 )
-from sgm_odometry.evaluation.loops import LoopTable, loop_metrics, read_loops_csv, revisit_runs
+from sgm_odometry.evaluation.loops import LoopTable, loop_metrics, loop_table_from_records, read_loops_csv, revisit_runs
 from sgm_odometry.evaluation.pairs import (
     inlier_precision,
     inlier_recall,
@@ -35,7 +35,7 @@ __all__ = [
     "MethodEvaluation", "SequenceEvaluation", "evaluate_method", "method_summary",
     "DEVKIT_LENGTHS_M", "KittiMetric", "SegmentErrors", "concat_segments", "kitti_metric", "kitti_segment_errors",
     "summarize_segments", "trajectory_distances_m",
-    "LoopTable", "loop_metrics", "read_loops_csv", "revisit_runs",
+    "LoopTable", "loop_metrics", "loop_table_from_records", "read_loops_csv", "revisit_runs",
     "inlier_precision", "inlier_recall", "pair_metrics", "registration_recall", "rre_euler_sum_deg",
     "rre_geodesic_deg", "rte_m",
     "RpeResult", "rpe_distance", "rpe_frames",

@@ -13,7 +13,8 @@ in the run). Loop-pose RR: fraction of accepted loops with a relative pose whose
 ``candidate_frame``, ``prev_frame``), ``accepted`` (1/0, true/false, yes/no), and optionally the relative pose
 ``T_match_query`` (maps query-scan points into the match scan's frame) as ``tx,ty,tz,qx,qy,qz,qw`` or as the
 12 row-major values ``T00,T01,T02,T03,T10,...,T23``. The pose is in the sensor frame of the GT poses passed in
-(LiDAR for our runs: pass LiDAR-frame GT, ``Calib.lidar_poses_from_camera``).
+(LiDAR for our runs: pass LiDAR-frame GT, ``Calib.lidar_poses_from_camera``). This reads the files written
+by ``io.loops_csv.LoopsCsvWriter`` and also hand-made ones with fewer columns.
 """
 
 from __future__ import annotations
@@ -117,6 +118,22 @@ def read_loops_csv(path: Path | str) -> LoopTable:
         query_frame=np.array(q, dtype=np.int64),
         match_frame=np.array(m, dtype=np.int64),
         accepted=np.array(a, dtype=bool),
+        T_match_query=T,
+    )
+
+
+def loop_table_from_records(records: list) -> LoopTable:  # type: ignore[type-arg]
+    """LoopTable from objects with ``query_frame``, ``match_frame``, ``accepted`` and optional ``T_match_query``
+    ((4,4) or None) attributes, e.g. ``io.loops_csv.LoopRecord`` or the pipeline's loop decisions."""
+    T = np.full((len(records), 4, 4), np.nan)
+    for k, r in enumerate(records):
+        pose = getattr(r, "T_match_query", None)
+        if pose is not None:
+            T[k] = np.asarray(pose, dtype=np.float64)
+    return LoopTable(
+        query_frame=np.array([int(r.query_frame) for r in records], dtype=np.int64),
+        match_frame=np.array([int(r.match_frame) for r in records], dtype=np.int64),
+        accepted=np.array([bool(r.accepted) for r in records], dtype=bool),
         T_match_query=T,
     )
 
