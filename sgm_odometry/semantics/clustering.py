@@ -1,0 +1,174 @@
+"""Fast per-class Euclidean clustering (single linkage at the class's tolerance), two approximations.
+
+``radius`` (default): points are binned in cells of edge ``tolerance/2`` of their class; one member point per
+cell represents it; representatives of the same class closer than ``tolerance`` are linked (a KD-tree radius
+graph on about 5k representatives instead of 85k points) and the connected components are the clusters. On the
+real SemanticKITTI frames it reproduces exact Euclidean clustering closely: no exact cluster is merged with
+another, and 99-100 % of points lie in the cluster that holds most of their exact cluster (measured in the
+issue-4 report).
+
+``voxel``: cells of edge ``tolerance``; occupied cells of the same class that touch (26-neighbourhood) are
+joined. An exact cluster is never split (two points within ``tol`` are in the same or adjacent cells), but
+points up to ``2*sqrt(3)*tol`` apart can be joined, so nearby objects (parked cars 0.5-1 m apart) merge. It is
+about 2x cheaper than ``radius`` and kept for speed comparisons.
+
+Both sort only the run heads of the cell keys (LiDAR points come in firing order), never all the points, and
+cost a few ms per 120k-point scan (open3d DBSCAN: ~1 s).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+# Key layout (int64, non-negative): class (5 bits) | ix (19 bits) | iy (19 bits) | iz (19 bits).
+_AXIS_BITS = 19
+_AXIS_OFFSET = 1 << (_AXIS_BITS - 1)
+#: Largest |voxel index| per axis that the key can hold (points beyond it are left unclustered).
+MAX_VOXEL_INDEX = _AXIS_OFFSET - 2
+MAX_CLASSES = 1 << (63 - 3 * _AXIS_BITS)
+
+# The 13 "forward" offsets of the 26-neighbourhood (the other 13 are their negatives).
+_OFFSETS = np.array(
+    [(dx, dy, dz) for dx in (-1, 0, 1) for dy in (-1, 0, 1) for dz in (-1, 0, 1) if (dx, dy, dz) > (0, 0, 0)],
+    dtype=np.int64,
+)
+_OFFSET_KEYS = (_OFFSETS[:, 0] << (2 * _AXIS_BITS)) + (_OFFSETS[:, 1] << _AXIS_BITS) + _OFFSETS[:, 2]
+
+
+def voxel_keys(
+    xyz: NDArray[np.floating], class_idx: NDArray[np.integer], voxel_m: NDArray[np.floating]
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Voxel keys of points: (N,) int64 keys and (N,) bool ``valid`` (False where the index would overflow).
+
+    Args:
+        xyz: (N, 3) point coordinates [m].
+        class_idx: (N,) class index per point, 0 <= c < MAX_CLASSES.
+        voxel_m: (C,) voxel edge [m] per class.
+    """
+    size = np.asarray(voxel_m, dtype=np.float32)[class_idx]
+    v = np.floor(np.asarray(xyz, dtype=np.float32) / size[:, None])
+    if v.size and float(np.abs(v).max()) <= MAX_VOXEL_INDEX:  # fast path: nothing overflows
+        valid = np.ones(v.shape[0], dtype=bool)
+    else:
+        valid = np.all(np.abs(v) <= MAX_VOXEL_INDEX, axis=1)  # NaN rows are invalid too
+        v[~valid] = -_AXIS_OFFSET
+    vi = v.astype(np.int64)
+    vi += _AXIS_OFFSET
+    keys = np.asarray(class_idx, dtype=np.int64) << (3 * _AXIS_BITS)
+    keys |= vi[:, 0] << (2 * _AXIS_BITS)
+    keys |= vi[:, 1] << _AXIS_BITS
+    keys |= vi[:, 2]
+    return keys, valid
+
+
+def unique_inverse_runs(keys: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``np.unique(keys, return_inverse=True)`` computed on runs of equal consecutive keys.
+
+    LiDAR scans are stored in firing order, so consecutive points mostly share a voxel: sorting the run heads
+    only (about 8x fewer than the points on KITTI scans) gives the same result much faster. Correct for any order.
+
+    Returns:
+        (V,) sorted unique keys and (N,) int64 index of each key in them.
+    """
+    n = int(keys.shape[0])
+    if n == 0:
+        return keys[:0].copy(), np.zeros(0, dtype=np.int64)
+    head = np.empty(n, dtype=bool)
+    head[0] = True
+    np.not_equal(keys[1:], keys[:-1], out=head[1:])
+    starts = np.flatnonzero(head)
+    uniq, inv_runs = np.unique(keys[starts], return_inverse=True)
+    lengths = np.diff(np.append(starts, n))
+    return uniq, np.repeat(inv_runs.reshape(-1).astype(np.int64, copy=False), lengths)
+
+
+def voxel_components(sorted_unique_keys: NDArray[np.int64]) -> NDArray[np.int64]:
+    """Connected components of occupied voxels under the 26-neighbourhood (same class only).
+
+    Args:
+        sorted_unique_keys: (V,) int64 sorted unique voxel keys from :func:`voxel_keys`.
+
+    Returns:
+        (V,) int64 component label per voxel, 0..n_components-1.
+    """
+    keys = sorted_unique_keys
+    n = int(keys.shape[0])
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    # All 13 forward neighbour keys at once; class bits are untouched because axis fields never over/underflow.
+    query = (keys[None, :] + _OFFSET_KEYS[:, None]).ravel()
+    pos = np.searchsorted(keys, query)
+    np.minimum(pos, n - 1, out=pos)
+    hit = keys[pos] == query
+    rows = np.tile(np.arange(n, dtype=np.int64), _OFFSET_KEYS.shape[0])[hit]
+    cols = pos[hit]
+    graph = coo_matrix((np.ones(rows.shape[0], dtype=np.int8), (rows, cols)), shape=(n, n)).tocsr()
+    _, labels = connected_components(graph, directed=False)
+    return labels.astype(np.int64, copy=False)
+
+
+def radius_components(
+    xyz: NDArray[np.floating], class_idx: NDArray[np.integer], tolerance_m: NDArray[np.floating]
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Cluster labels (N,) and validity (N,) by the ``radius`` method (see the module docstring)."""
+    from scipy.spatial import cKDTree
+
+    cls = np.asarray(class_idx, dtype=np.int64)
+    tol = np.asarray(tolerance_m, dtype=np.float32)
+    scaled = np.asarray(xyz, dtype=np.float32) / tol[cls][:, None]  # tolerance = 1 in scaled units
+    keys, valid = voxel_keys(scaled, cls, np.full(tol.shape, 0.5, dtype=np.float32))
+    n = int(keys.shape[0])
+    head = np.empty(n, dtype=bool)
+    head[0] = True
+    np.not_equal(keys[1:], keys[:-1], out=head[1:])
+    starts = np.flatnonzero(head)
+    uniq, first_run, inv_runs = np.unique(keys[starts], return_index=True, return_inverse=True)
+    inv = np.repeat(inv_runs.reshape(-1).astype(np.int64, copy=False), np.diff(np.append(starts, n)))
+    reps = scaled[starts[first_run]].astype(np.float64)  # first member point of each cell
+    rep_cls = uniq >> (3 * _AXIS_BITS)
+    if not valid.all():
+        reps[~valid[starts[first_run]]] = -1e15  # the overflow cell: far from everything (its points get -1)
+    # Separate the classes in space so that one tree serves all (scaled coordinates are bounded by the key range).
+    reps[:, 0] += rep_cls.astype(np.float64) * (4.0 * (MAX_VOXEL_INDEX + 2) * 0.5)
+    pairs = cKDTree(reps).query_pairs(1.0, output_type="ndarray")
+    v = int(uniq.shape[0])
+    graph = coo_matrix((np.ones(pairs.shape[0], dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(v, v)).tocsr()
+    _, labels = connected_components(graph, directed=False)
+    return labels.astype(np.int64, copy=False)[inv], valid
+
+
+def cluster_points(
+    xyz: NDArray[np.floating],
+    class_idx: NDArray[np.integer],
+    tolerance_m: NDArray[np.floating],
+    method: str = "radius",
+) -> NDArray[np.int64]:
+    """Per-class Euclidean clustering of points (see the module docstring for the exact semantics).
+
+    Args:
+        xyz: (N, 3) point coordinates [m] (one frame).
+        class_idx: (N,) int class index per point, all >= 0 (filter unkept points before).
+        tolerance_m: (C,) clustering tolerance [m] per class.
+        method: ``radius`` (close to exact single linkage) or ``voxel`` (faster, merges nearby objects).
+
+    Returns:
+        (N,) int64 cluster label per point, 0..n_clusters-1; -1 for points whose voxel index would overflow
+        (coordinates beyond ``MAX_VOXEL_INDEX * tolerance``). Clusters never mix classes.
+    """
+    n = int(np.asarray(xyz).shape[0])
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    if method == "radius":
+        labels, valid = radius_components(xyz, class_idx, tolerance_m)
+    elif method == "voxel":
+        keys, valid = voxel_keys(xyz, class_idx, tolerance_m)
+        uniq, inv = unique_inverse_runs(keys)
+        labels = voxel_components(uniq)[inv]
+    else:
+        raise ValueError(f"unknown clustering method {method!r}; use 'radius' or 'voxel'")
+    if not valid.all():
+        labels[~valid] = -1
+    return labels
