@@ -209,7 +209,7 @@ class KissOdometry:
         self._pending = None
         k = self._kiss
         T = estimate.T_world_lidar if T_world_lidar is None else np.asarray(T_world_lidar, dtype=np.float64)
-        if T.shape != (4, 4) or not bool(is_se3(T)):
+        if T.shape != (4, 4) or not np.isfinite(T).all() or not bool(is_se3(T)):
             raise RegistrationError("KISS-ICP correction: T_world_lidar must be a finite (4, 4) rigid transform")
         k.adaptive_threshold.update_model_deviation(se3_inverse(estimate.T_prediction) @ T)
         if estimate.frame_downsample.shape[0]:
