@@ -42,9 +42,7 @@ semantics:
       tolerance_m: 0.2
       min_points: 50
   max_range_m: 50.0
-  cluster_method: radius
   fps_points: 128
-  fps_candidates: 512
   graph_knn: 10
   gt_match_radius_m: 1.0
 registration:
@@ -91,3 +89,10 @@ odometry:
     convergence_criterion: 0.0001
     max_threads: 0
     correct_kitti_scan: false
+viz:
+  max_points_per_scan: 10000
+  scan_every_n_frames: 1
+  point_radius_ui: 1.5
+  trajectory_block_frames: 100
+  loop_block_edges: 50
+  log_graph_edges: true

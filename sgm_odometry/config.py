@@ -65,13 +65,7 @@ class SemanticsConfig(_Strict):
         description="instance classes (SemanticKITTI train-class names) with clustering tolerance and minimum size",
     )
     max_range_m: float = Field(50.0, gt=0.0, description="points farther than this are not clustered")
-    cluster_method: Literal["radius", "voxel"] = Field(
-        "radius", description="radius: close to exact Euclidean clustering; voxel: ~2x faster, merges nearby objects"
-    )
     fps_points: int = Field(128, ge=8, le=4096, description="K points per instance by farthest point sampling")
-    fps_candidates: int = Field(
-        512, ge=8, le=65536, description="at most this many evenly strided points of an instance enter FPS (>= fps_points)"
-    )
     graph_knn: int = Field(10, ge=1, le=64, description="neighbours per node in the semantic adjacency graph")
     gt_match_radius_m: float = Field(1.0, gt=0.0, description="beta: GT correspondence radius after the GT transform")
 
@@ -178,6 +172,23 @@ class OdometryConfig(_Strict):
     kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
 
 
+class VizConfig(_Strict):
+    """rerun recording contents (viz/rerun_logger.py); sizes bound the .rrd file and the logging cost."""
+
+    max_points_per_scan: int = Field(
+        10000, ge=0, description="scans are strided down to at most this many points for the recording (0: no scans)"
+    )
+    scan_every_n_frames: int = Field(1, ge=1, description="log every n-th scan (the others are cleared, not stale)")
+    point_radius_ui: float = Field(1.5, gt=0.0, description="scan point size in UI points (screen space)")
+    trajectory_block_frames: int = Field(
+        100, ge=2, le=100000, description="odometry trajectory drawn in blocks of this many frames; a frame re-logs its block"
+    )
+    loop_block_edges: int = Field(
+        50, ge=1, le=100000, description="loop edges drawn in blocks of this many; a new loop re-logs only its block"
+    )
+    log_graph_edges: bool = Field(True, description="draw the instance graph's kNN edges")
+
+
 class Config(_Strict):
     """Root configuration."""
 
@@ -185,6 +196,7 @@ class Config(_Strict):
     semantics: SemanticsConfig = Field(default_factory=SemanticsConfig)
     registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
     odometry: OdometryConfig = Field(default_factory=OdometryConfig)
+    viz: VizConfig = Field(default_factory=VizConfig)
 
 
 # --------------------------------------------------------------------------------------------------
