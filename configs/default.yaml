@@ -42,7 +42,9 @@ semantics:
       tolerance_m: 0.2
       min_points: 50
   max_range_m: 50.0
+  cluster_method: radius
   fps_points: 128
+  fps_candidates: 512
   graph_knn: 10
   gt_match_radius_m: 1.0
 registration:

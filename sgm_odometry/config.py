@@ -65,7 +65,13 @@ class SemanticsConfig(_Strict):
         description="instance classes (SemanticKITTI train-class names) with clustering tolerance and minimum size",
     )
     max_range_m: float = Field(50.0, gt=0.0, description="points farther than this are not clustered")
+    cluster_method: Literal["radius", "voxel"] = Field(
+        "radius", description="radius: close to exact Euclidean clustering; voxel: ~2x faster, merges nearby objects"
+    )
     fps_points: int = Field(128, ge=8, le=4096, description="K points per instance by farthest point sampling")
+    fps_candidates: int = Field(
+        512, ge=8, le=65536, description="at most this many evenly strided points of an instance enter FPS (>= fps_points)"
+    )
     graph_knn: int = Field(10, ge=1, le=64, description="neighbours per node in the semantic adjacency graph")
     gt_match_radius_m: float = Field(1.0, gt=0.0, description="beta: GT correspondence radius after the GT transform")
 
