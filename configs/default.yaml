@@ -74,6 +74,7 @@ registration:
   min_fitness: 0.5
   min_structure_overlap: 0.4
   max_rmse_m: 0.3
+  min_translation_constraint: 0.02
   max_coarse_fine_translation_m: 2.0
   max_coarse_fine_rotation_deg: 5.0
   min_coarse_inliers: 4

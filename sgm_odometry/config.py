@@ -144,6 +144,9 @@ class RegistrationConfig(_Strict):
         0.4, ge=0.0, le=1.0, description="accept: overlap of non-ground structure (both directions, min) at least this"
     )
     max_rmse_m: float = Field(0.3, gt=0.0, description="accept: ICP inlier RMSE at most this")
+    min_translation_constraint: float = Field(
+        0.02, ge=0.0, le=0.34, description="accept: min eigenvalue of mean(n n^T) over ICP correspondences (0: off)"
+    )
     max_coarse_fine_translation_m: float = Field(
         2.0, gt=0.0, description="accept: ICP may move the coarse estimate by at most this"
     )

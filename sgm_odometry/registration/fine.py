@@ -60,6 +60,9 @@ class FineResult:
         overlap_target: fraction of finest-stage target points with a source point within ``overlap_distance_m``.
         structure_overlap: min over both directions of the overlap of structure points (normals off the
             vertical: walls, poles, cars, trunks) — low for pairs that only share a ground plane.
+        translation_constraint: smallest eigenvalue of mean(n n^T) over overlapping correspondences (target
+            normals), in [0, 1/3]: how well the geometry pins down translation in its weakest direction
+            (about 0.2 in KITTI streets, near 0 in a featureless corridor).
         icp_fitness: open3d's fitness of the last ICP stage (at its correspondence distance).
         icp_inlier_rmse_m: open3d's inlier RMSE of the last ICP stage [m].
         delta_translation_m: how far ICP moved the initial estimate [m].
@@ -75,6 +78,7 @@ class FineResult:
     overlap_source: float
     overlap_target: float
     structure_overlap: float
+    translation_constraint: float
     icp_fitness: float
     icp_inlier_rmse_m: float
     delta_translation_m: float
@@ -129,9 +133,15 @@ def overlap_measures(
     thr = cfg.overlap_distance_m
     T = np.asarray(T_target_source, dtype=np.float64)
     if len(source) == 0 or len(target) == 0:
-        return {"overlap_source": 0.0, "overlap_target": 0.0, "structure_overlap": 0.0, "inlier_rmse_m": float("inf")}
+        return {
+            "overlap_source": 0.0,
+            "overlap_target": 0.0,
+            "structure_overlap": 0.0,
+            "inlier_rmse_m": float("inf"),
+            "translation_constraint": 0.0,
+        }
     src_in_tgt = source.fine_xyz_m @ T[:3, :3].T + T[:3, 3]
-    d_s, _ = target.tree.query(src_in_tgt, k=1, distance_upper_bound=thr)
+    d_s, j_s = target.tree.query(src_in_tgt, k=1, distance_upper_bound=thr)
     tgt_in_src = (target.fine_xyz_m - T[:3, 3]) @ T[:3, :3]  # inv(T) applied
     d_t, _ = source.tree.query(tgt_in_src, k=1, distance_upper_bound=thr)
     hit_s, hit_t = d_s < thr, d_t < thr
@@ -139,11 +149,16 @@ def overlap_measures(
     struct_t = np.abs(target.fine_normals[:, 2]) < cfg.structure_max_abs_normal_z
     so_s = float(hit_s[struct_s].mean()) if struct_s.any() else 0.0
     so_t = float(hit_t[struct_t].mean()) if struct_t.any() else 0.0
+    # point-to-plane constraint on translation: smallest eigenvalue of mean(n n^T) over the overlapping
+    # correspondences (~0 in a corridor or on an open plane, where ICP can slide; ~0.2 in KITTI streets)
+    n = target.fine_normals[j_s[hit_s]]
+    t_con = float(np.linalg.eigvalsh(n.T @ n / n.shape[0])[0]) if n.shape[0] else 0.0
     return {
         "overlap_source": float(hit_s.mean()),
         "overlap_target": float(hit_t.mean()),
         "structure_overlap": min(so_s, so_t),
         "inlier_rmse_m": float(np.sqrt(np.mean(d_s[hit_s] ** 2))) if hit_s.any() else float("inf"),
+        "translation_constraint": t_con,
     }
 
 
@@ -206,6 +221,7 @@ def refine_icp(
         overlap_source=m["overlap_source"],
         overlap_target=m["overlap_target"],
         structure_overlap=m["structure_overlap"],
+        translation_constraint=m["translation_constraint"],
         icp_fitness=float(last.fitness) if last is not None else 0.0,
         icp_inlier_rmse_m=float(last.inlier_rmse) if last is not None else float("inf"),
         delta_translation_m=float(np.linalg.norm(delta[:3, 3])),

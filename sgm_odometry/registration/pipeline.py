@@ -5,7 +5,8 @@ frame. For the pair benchmark's ``T_i_j`` use source = j, target = i.
 
 The verdict (:attr:`PairResult.accepted`) is what odometry fallback and loop-closure verification rely on:
 ICP overlap of the whole scan (``min_fitness``), overlap of non-ground structure in both directions
-(``min_structure_overlap``; pairs that only share a road surface fail it), ICP RMSE (``max_rmse_m``) and,
+(``min_structure_overlap``; pairs that only share a road surface fail it), geometric constraint on translation
+(``min_translation_constraint``; corridors where ICP can slide fail it), ICP RMSE (``max_rmse_m``) and,
 when instances were used, enough RANSAC inliers and agreement between the coarse and the refined transform.
 """
 
@@ -66,6 +67,11 @@ def verdict(
         fails.append(f"fitness {fine.fitness:.3f} < {config.min_fitness}")
     if fine.structure_overlap < config.min_structure_overlap:
         fails.append(f"structure_overlap {fine.structure_overlap:.3f} < {config.min_structure_overlap}")
+    if fine.translation_constraint < config.min_translation_constraint:
+        fails.append(
+            f"translation_constraint {fine.translation_constraint:.4f} < {config.min_translation_constraint} "
+            "(degenerate geometry)"
+        )
     if not fine.inlier_rmse_m <= config.max_rmse_m:
         fails.append(f"rmse {fine.inlier_rmse_m:.3f} m > {config.max_rmse_m}")
     if coarse is not None:
