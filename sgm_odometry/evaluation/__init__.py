@@ -6,7 +6,13 @@ RR, IP, IR), ``loops`` (loops.csv precision/recall, loop-pose RR), ``trajectorie
 """
 
 from sgm_odometry.evaluation.ate import ALIGNMENTS, AteResult, ate, ate_all
-from sgm_odometry.evaluation.evaluate import MethodEvaluation, SequenceEvaluation, evaluate_method, method_summary
+from sgm_odometry.evaluation.evaluate import (
+    MethodEvaluation,
+    SequenceEvaluation,
+    evaluate_method,
+    evaluate_poses,
+    method_summary,
+)
 from sgm_odometry.evaluation.kitti_metric import (
     DEVKIT_LENGTHS_M,
     KittiMetric,
@@ -32,7 +38,7 @@ from sgm_odometry.evaluation.trajectories import PosePair, associate, load_pair
 
 __all__ = [
     "ALIGNMENTS", "AteResult", "ate", "ate_all",
-    "MethodEvaluation", "SequenceEvaluation", "evaluate_method", "method_summary",
+    "MethodEvaluation", "SequenceEvaluation", "evaluate_method", "evaluate_poses", "method_summary",
     "DEVKIT_LENGTHS_M", "KittiMetric", "SegmentErrors", "concat_segments", "kitti_metric", "kitti_segment_errors",
     "summarize_segments", "trajectory_distances_m",
     "LoopTable", "loop_metrics", "loop_table_from_records", "read_loops_csv", "revisit_runs",

@@ -65,8 +65,10 @@ def evaluate_sequence(
     """Metrics of one associated GT/estimate pair (camera frame). See module doc."""
     if len(pair) < 2:
         raise EvaluationError(f"{pair.name}: only {len(pair)} pose(s) in common with GT; need at least 2")
-    frame_idx = pair.frame_indices if np.any(np.diff(pair.frame_indices) != 1) else None
-    seg = kitti_segment_errors(pair.gt_poses, pair.est_poses, float32_devkit=float32_devkit, frame_indices=frame_idx)
+    # starts on frame indices divisible by 10 (identical to the devkit for complete 0..N-1 sequences)
+    seg = kitti_segment_errors(
+        pair.gt_poses, pair.est_poses, float32_devkit=float32_devkit, frame_indices=pair.frame_indices
+    )
     gt_len = float(trajectory_distances_m(pair.gt_poses[:, :3, 3])[-1])
     kitti, note = None, None
     try:
@@ -174,3 +176,27 @@ def method_summary(m: MethodEvaluation) -> dict[str, Any]:
     if m.loops is not None:
         out["loops"] = m.loops
     return out
+
+
+def evaluate_poses(
+    gt_poses: np.ndarray,
+    est_poses: np.ndarray,
+    name: str = "estimate",
+    frame_indices: np.ndarray | None = None,
+    align: Alignment = "se3",
+    short_ok: bool = True,
+) -> dict[str, Any]:
+    """Summary dict (same keys as the ``eval`` JSON entry) of in-memory (N,4,4) poses, row k <-> row k.
+
+    Both stacks must be in the same sensor frame (e.g. both LiDAR-frame for a run; the devkit metric is then
+    computed on LiDAR poses, which differs slightly from the camera-frame number: convert with
+    ``Calib.camera_poses_from_lidar`` to match the devkit). ``short_ok`` (default here) gives null devkit
+    figures instead of raising for runs shorter than 100 m.
+    """
+    G = np.asarray(gt_poses, dtype=np.float64)
+    E = np.asarray(est_poses, dtype=np.float64)
+    if G.shape != E.shape:
+        raise EvaluationError(f"{name}: {E.shape[0]} poses but GT has {G.shape[0]}")
+    fi = np.arange(G.shape[0], dtype=np.int64) if frame_indices is None else np.asarray(frame_indices, dtype=np.int64)
+    pair = PosePair(gt_poses=G, est_poses=E, frame_indices=fi, timestamps_s=None, name=name)
+    return method_summary(evaluate_method(name, [("", pair)], align=align, short_ok=short_ok))

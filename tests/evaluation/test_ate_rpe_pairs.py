@@ -122,3 +122,15 @@ def test_inlier_precision_and_recall() -> None:
     assert inlier_recall(np.array([[0, 0], [1, 2], [3, 3], [9, 9]]), gt_pairs) == pytest.approx(0.5)
     assert inlier_recall(np.zeros((0, 2)), gt_pairs) == 0.0
     assert np.isnan(inlier_recall(gt_pairs, np.zeros((0, 2))))
+
+
+def test_evaluate_poses_in_memory() -> None:
+    from sgm_odometry.evaluation import evaluate_poses
+
+    G = drive(400, seed=7)
+    s = evaluate_poses(G, perturb(G, seed=8), name="run")
+    assert s["segments"] > 0 and s["t_err_pct"] > 0 and set(s["ate_m"]) == {"none", "se3", "sim3"}
+    short = evaluate_poses(G[:50], G[:50])
+    assert short["t_err_pct"] is None and short["ate_m"]["se3"] < 1e-9
+    with pytest.raises(EvaluationError, match="49 poses but GT has 50"):
+        evaluate_poses(G[:50], G[:49])
