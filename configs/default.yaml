@@ -92,6 +92,63 @@ odometry:
     convergence_criterion: 0.0001
     max_threads: 0
     correct_kitti_scan: false
+loop_closure:
+  enabled: true
+  keyframe_distance_m: 2.0
+  keyframe_rotation_deg: 15.0
+  keyframe_max_frame_gap: 0
+  scan_voxel_m: 0.5
+  scan_max_range_m: 60.0
+  keep_fps_points: true
+  min_frame_gap: 100
+  top_k: 3
+  min_similarity: 0.6
+  rerank_top_n: 25
+  min_local_score: 0.3
+  radius_m: 0.0
+  radius_top_k: 2
+  max_verifications: 5
+  max_accepted: 1
+  descriptor:
+    pair_bin_m: 4.0
+    pair_max_distance_m: 60.0
+    count_weight: 0.5
+    local_radius_m: 30.0
+    local_bin_m: 3.0
+    proposal_top_k: 3
+    min_local_similarity: 0.5
+    proposal_max_extent_m: 20.0
+  verify:
+    coarse:
+      ransac_hypotheses: 5000
+      ransac_inlier_threshold_m: 1.0
+      min_triangle_area_m2: 0.5
+      min_spread_m: 0.2
+      min_inliers: 5
+      min_inlier_ratio: 0.05
+      require_same_class: true
+      refit_iterations: 3
+      seed: 0
+    fine:
+      voxel_sizes_m:
+      - 1.0
+      - 0.5
+      max_correspondence_factor: 2.0
+      tukey_factor: 1.0
+      max_iterations: 40
+      normal_radius_factor: 2.5
+      normal_max_nn: 30
+      min_range_m: 2.5
+      max_range_m: 100.0
+      overlap_distance_m: 0.75
+      structure_max_abs_normal_z: 0.7
+    min_coarse_inliers: 5
+    min_fitness: 0.5
+    min_structure_overlap: 0.35
+    max_rmse_m: 0.35
+    max_icp_translation_m: 2.0
+    max_icp_rotation_deg: 5.0
+    prepared_cache_size: 16
 viz:
   max_points_per_scan: 10000
   scan_every_n_frames: 1

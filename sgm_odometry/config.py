@@ -181,6 +181,76 @@ class OdometryConfig(_Strict):
     kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
 
 
+class LoopDescriptorConfig(_Strict):
+    """Rotation-invariant instance-graph descriptors for loop retrieval (loop_closure/descriptor.py)."""
+
+    pair_bin_m: float = Field(4.0, gt=0.0, description="global: width of a pairwise centroid-distance bin")
+    pair_max_distance_m: float = Field(60.0, gt=0.0, description="global: centroid pairs farther apart are ignored")
+    count_weight: float = Field(0.5, ge=0.0, description="global: weight of the class-count block vs the distance block (1)")
+    local_radius_m: float = Field(30.0, gt=0.0, description="local: neighbours within this enter an instance's descriptor")
+    local_bin_m: float = Field(3.0, gt=0.0, description="local: neighbour distance bin width")
+    proposal_top_k: int = Field(3, ge=1, le=50, description="correspondence proposals per query instance")
+    min_local_similarity: float = Field(0.5, ge=0.0, le=1.0, description="proposals need this local cosine similarity")
+    proposal_max_extent_m: float = Field(
+        20.0, gt=0.0, description="instances with a larger horizontal extent (centroid moves with viewpoint) propose none"
+    )
+
+
+def _loop_coarse_default() -> CoarseRegistrationConfig:
+    return CoarseRegistrationConfig(ransac_hypotheses=5000, min_inliers=5, min_inlier_ratio=0.05)
+
+
+def _loop_fine_default() -> FineRegistrationConfig:
+    return FineRegistrationConfig(voxel_sizes_m=[1.0, 0.5], overlap_distance_m=0.75)
+
+
+class LoopVerifyConfig(_Strict):
+    """Geometric verification of a loop candidate (loop_closure/verify.py): RANSAC on proposed instance
+    correspondences, ICP on the stored keyframe scans, accept thresholds (stricter than odometry: a false
+    loop is the worst error)."""
+
+    coarse: CoarseRegistrationConfig = Field(default_factory=_loop_coarse_default)
+    fine: FineRegistrationConfig = Field(default_factory=_loop_fine_default)
+    min_coarse_inliers: int = Field(5, ge=3, description="accept: RANSAC inlier correspondences at least this")
+    min_fitness: float = Field(0.5, ge=0.0, le=1.0, description="accept: ICP fitness (query points overlapping) at least this")
+    min_structure_overlap: float = Field(
+        0.35, ge=0.0, le=1.0, description="accept: overlap of non-ground structure (min of both directions) at least this"
+    )
+    max_rmse_m: float = Field(0.35, gt=0.0, description="accept: ICP inlier RMSE at most this")
+    max_icp_translation_m: float = Field(2.0, gt=0.0, description="accept: ICP moved the RANSAC estimate at most this")
+    max_icp_rotation_deg: float = Field(5.0, gt=0.0, description="accept: ICP rotated the RANSAC estimate at most this")
+    prepared_cache_size: int = Field(16, ge=1, le=10000, description="keyframe clouds kept prepared for ICP (LRU)")
+
+
+class LoopClosureConfig(_Strict):
+    """Keyframes, loop-candidate retrieval and verification (loop_closure/)."""
+
+    enabled: bool = Field(True, description="detect loops at all")
+    keyframe_distance_m: float = Field(2.0, gt=0.0, description="new keyframe after this odometry travel")
+    keyframe_rotation_deg: float = Field(15.0, gt=0.0, description="new keyframe after this rotation")
+    keyframe_max_frame_gap: int = Field(0, ge=0, description="new keyframe after this many frames anyway (0: never)")
+    scan_voxel_m: float = Field(0.5, gt=0.0, description="stored keyframe scan voxel size")
+    scan_max_range_m: float = Field(60.0, gt=0.0, description="stored keyframe scan range crop")
+    keep_fps_points: bool = Field(True, description="store the instances' FPS points (the matcher needs them)")
+    min_frame_gap: int = Field(100, ge=1, description="candidates are at least this many frames older than the query")
+    top_k: int = Field(3, ge=0, le=100, description="candidates by descriptor similarity per query keyframe")
+    min_similarity: float = Field(0.6, ge=0.0, le=1.0, description="descriptor candidates need this global similarity")
+    rerank_top_n: int = Field(
+        25, ge=1, le=10000, description="the most similar keyframes by global descriptor are re-ranked by local match score"
+    )
+    min_local_score: float = Field(
+        0.3, ge=0.0, le=1.0, description="descriptor candidates need this local match score (mutual instance matches)"
+    )
+    radius_m: float = Field(
+        0.0, ge=0.0, description="also verify keyframes within this odometry distance (0: off; an OR, not a filter)"
+    )
+    radius_top_k: int = Field(2, ge=0, le=100, description="at most this many radius candidates (most similar first)")
+    max_verifications: int = Field(5, ge=1, le=100, description="at most this many candidates verified per query")
+    max_accepted: int = Field(1, ge=1, le=100, description="stop verifying a query after this many accepted loops")
+    descriptor: LoopDescriptorConfig = Field(default_factory=LoopDescriptorConfig)
+    verify: LoopVerifyConfig = Field(default_factory=LoopVerifyConfig)
+
+
 class VizConfig(_Strict):
     """rerun recording contents (viz/rerun_logger.py); sizes bound the .rrd file and the logging cost."""
 
@@ -205,6 +275,7 @@ class Config(_Strict):
     semantics: SemanticsConfig = Field(default_factory=SemanticsConfig)
     registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
     odometry: OdometryConfig = Field(default_factory=OdometryConfig)
+    loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     viz: VizConfig = Field(default_factory=VizConfig)
 
 

@@ -177,6 +177,34 @@ def similarity_matrix(query: F32, database: F32) -> F32:
     return np.asarray(query, dtype=np.float32) @ np.asarray(database, dtype=np.float32).T
 
 
+def local_match_score(
+    query: Instances,
+    query_desc: GraphDescriptor,
+    candidate: Instances,
+    candidate_desc: GraphDescriptor,
+    params: DescriptorParams | None = None,
+) -> float:
+    """Place similarity from the per-instance descriptors, in [0, 1] (for re-ranking retrieved candidates).
+
+    Sum of the local cosine similarities of mutual-best same-class instance pairs (similarity at least
+    ``min_local_similarity``), divided by ``sqrt(M * N)`` over the proposing instances of both scans. Far more
+    selective than the global vector (it needs the same neighbourhoods, not the same distance statistics),
+    and still rotation invariant. Cost: one (M, N) product of the local descriptors.
+    """
+    p = params or DescriptorParams()
+    qi = np.flatnonzero(query_desc.can_propose)
+    ci = np.flatnonzero(candidate_desc.can_propose)
+    if qi.size == 0 or ci.size == 0:
+        return 0.0
+    S = query_desc.local[qi].astype(np.float64) @ candidate_desc.local[ci].astype(np.float64).T
+    S = np.where(query.class_ids[qi][:, None] == candidate.class_ids[ci][None, :], S, 0.0)
+    best_c = S.argmax(axis=1)
+    best_q = S.argmax(axis=0)
+    s_best = S[np.arange(qi.size), best_c]
+    mutual = (best_q[best_c] == np.arange(qi.size)) & (s_best >= p.min_local_similarity)
+    return float(s_best[mutual].sum() / np.sqrt(qi.size * ci.size))
+
+
 def propose_correspondences(
     query: Instances,
     query_desc: GraphDescriptor,

@@ -2,13 +2,15 @@
 
 Candidates for a query keyframe are keyframes at least ``min_frame_gap`` frames older that are
 
-* among the ``top_k`` most similar by global descriptor (with similarity >= ``min_similarity``), OR
+* among the ``top_k`` best by local match score (mutual same-class instance-descriptor matches,
+  :func:`~sgm_odometry.loop_closure.descriptor.local_match_score` >= ``min_local_score``) of the
+  ``rerank_top_n`` most similar by global descriptor (matrix product; similarity >= ``min_similarity``), OR
 * within ``radius_m`` of the query's odometry position (current database poses; at most ``radius_top_k``,
   most similar first; ``radius_m = 0`` turns this source off).
 
 Retrieval never needs the poses, so drifted and reverse-direction revisits are found. Candidates are
 verified most similar first by an injected ``verify(query, candidate) -> VerificationResult`` callable
-(default: :class:`~sgm_odometry.loop_closure.verify.GeometricVerifier`); at most ``max_verifications`` per
+(default: :class:`~sgm_odometry.loop_closure.verify.GeometricVerifier`), best local score first; at most ``max_verifications`` per
 query, stopping after ``max_accepted`` accepted loops. Every verified candidate is returned, accepted or
 rejected with its reason.
 """
@@ -23,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sgm_odometry.config import LoopClosureConfig
+from sgm_odometry.loop_closure.descriptor import DescriptorParams, local_match_score
 from sgm_odometry.loop_closure.keyframes import Keyframe, KeyframeDatabase
 
 if TYPE_CHECKING:
@@ -43,6 +46,7 @@ class LoopCandidate:
         query_keyframe, candidate_keyframe: keyframe ids (``candidate_keyframe`` in the database).
         query_frame, candidate_frame: their frame indices.
         similarity: global descriptor similarity in [0, 1].
+        local_score: local match score in [0, 1] (the verification order).
         source: how it was retrieved: ``descriptor``, ``radius`` or ``both``.
         odometry_distance_m: distance of the two keyframes' current pose estimates [m].
     """
@@ -52,6 +56,7 @@ class LoopCandidate:
     query_frame: int
     candidate_frame: int
     similarity: float
+    local_score: float
     source: CandidateSource
     odometry_distance_m: float
 
@@ -78,7 +83,8 @@ class LoopResult:
             accepted=bool(v.accepted),
             score=float(v.score),
             n_matches=int(v.n_matches),
-            reason=f"{v.reason} (sim {self.candidate.similarity:.3f}, {self.candidate.source})",
+            reason=f"{v.reason} (sim {self.candidate.similarity:.3f}, local {self.candidate.local_score:.3f}, "
+            f"{self.candidate.source})",
             T_match_query=v.T_candidate_query,
         )
 
@@ -89,7 +95,7 @@ class LoopDetection:
 
     Attributes:
         query_frame: the query's frame index.
-        candidates: every retrieved candidate, in verification order (most similar first); those beyond
+        candidates: every retrieved candidate, in verification order (best local score first); those beyond
             ``max_verifications`` or after ``max_accepted`` acceptances were not verified.
         accepted: verified and accepted.
         rejected: verified and rejected (reason in ``verification.reason``).
@@ -117,6 +123,7 @@ class LoopDetector:
         self.config = config or LoopClosureConfig()
         self.database = database if database is not None else KeyframeDatabase()
         self._verify = verify
+        self._params = DescriptorParams.from_config(self.config.descriptor)
 
     @property
     def verify(self) -> VerifyFn:
@@ -127,7 +134,7 @@ class LoopDetector:
         return self._verify
 
     def candidates(self, query: Keyframe, T_world_query: NDArray[np.float64] | None = None) -> list[LoopCandidate]:
-        """Retrieve candidates for ``query`` (see the module docstring), most similar first.
+        """Retrieve candidates for ``query`` (see the module docstring), best local score first.
 
         Args:
             query: the query keyframe.
@@ -148,16 +155,19 @@ class LoopDetector:
         dist = np.linalg.norm(db.poses[eligible, :3, 3] - T_q[:3, 3], axis=1)
 
         order = np.argsort(-sims, kind="stable")
-        by_desc = order[sims[order] >= cfg.min_similarity][: cfg.top_k]
+        pre = order[sims[order] >= cfg.min_similarity][: cfg.rerank_top_n]
         by_radius = np.zeros(0, dtype=np.int64)
         if cfg.radius_m > 0 and cfg.radius_top_k > 0:
-            near = order[dist[order] <= cfg.radius_m]
-            by_radius = near[: cfg.radius_top_k]
-        chosen = np.union1d(by_desc, by_radius)
-        chosen = chosen[np.argsort(-sims[chosen], kind="stable")]
-        desc_set, rad_set = set(by_desc.tolist()), set(by_radius.tolist())
+            by_radius = order[dist[order] <= cfg.radius_m][: cfg.radius_top_k]
+        local: dict[int, float] = {}
+        for c in np.union1d(pre, by_radius).tolist():
+            kf = db[int(eligible[c])]
+            local[c] = local_match_score(query.instances, query.descriptor, kf.instances, kf.descriptor, self._params)
+        ranked = sorted((c for c in pre.tolist() if local[c] >= cfg.min_local_score), key=lambda c: -local[c])
+        desc_set, rad_set = set(ranked[: cfg.top_k]), set(by_radius.tolist())
+        chosen = sorted(desc_set | rad_set, key=lambda c: (-local[c], -float(sims[c])))
         out = []
-        for c in chosen.tolist():
+        for c in chosen:
             src: CandidateSource = "both" if (c in desc_set and c in rad_set) else ("descriptor" if c in desc_set else "radius")
             kid = int(eligible[c])
             out.append(
@@ -167,6 +177,7 @@ class LoopDetector:
                     query_frame=int(query.frame_index),
                     candidate_frame=int(frames[kid]),
                     similarity=float(sims[c]),
+                    local_score=float(local[c]),
                     source=src,
                     odometry_distance_m=float(dist[c]),
                 )
@@ -184,8 +195,8 @@ class LoopDetector:
             if res.accepted:
                 accepted.append(lr)
                 log.info(
-                    "loop accepted: frame %d -> %d (sim %.3f, %s, score %.3f)",
-                    c.query_frame, c.candidate_frame, c.similarity, c.source, res.score,
+                    "loop accepted: frame %d -> %d (sim %.3f, local %.3f, %s, score %.3f)",
+                    c.query_frame, c.candidate_frame, c.similarity, c.local_score, c.source, res.score,
                 )
                 if len(accepted) >= self.config.max_accepted:
                     break

@@ -1,0 +1,93 @@
+"""Retrieval among many places and the detector's candidate logic, with an injected verify callable."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sgm_odometry.config import LoopClosureConfig
+from sgm_odometry.loop_closure.detector import LoopDetector
+from sgm_odometry.loop_closure.keyframes import KeyframeDatabase, make_keyframe
+from sgm_odometry.loop_closure.verify import VerificationResult
+from tests.loop_closure.synth import make_place, observe, se3
+
+_NO_PTS = np.zeros((1, 3), dtype=np.float32)
+
+
+def _db_of_places(n: int, gap: int = 10) -> tuple[KeyframeDatabase, list]:
+    db = KeyframeDatabase()
+    places = []
+    for i in range(n):
+        place = make_place(1000 + i, n_objects=60, ground_per_m2=0.0)
+        _, inst = observe(place, se3(), seed=i)
+        # odometry positions along a line, 5 m apart; the revisits below come back drifted
+        db.add(make_keyframe(i * gap, se3(0.0, (5.0 * i, 0.0, 0.0)), inst, _NO_PTS))
+        places.append(place)
+    return db, places
+
+
+def test_retrieval_finds_the_revisited_place_among_200() -> None:
+    db, places = _db_of_places(200)
+    cfg = LoopClosureConfig(top_k=1, min_frame_gap=1)
+    det = LoopDetector(cfg, db, verify=lambda q, c: VerificationResult(True, np.eye(4), 1.0, "accepted", 0))
+    rng = np.random.default_rng(0)
+    targets = rng.choice(200, 20, replace=False)
+    hits = 0
+    for j, t in enumerate(targets):
+        yaw = 180.0 if j % 2 == 0 else float(rng.uniform(-180, 180))
+        shift = rng.uniform(-3, 3, 2)
+        _, inst = observe(places[t], se3(yaw, (shift[0], shift[1], 0.0)), seed=500 + j)
+        # the query's odometry pose is 1 km off: only the descriptor can find the place
+        q = make_keyframe(5000 + j, se3(0.0, (1000.0, 0.0, 0.0)), inst, _NO_PTS)
+        cands = det.candidates(q)
+        hits += int(len(cands) == 1 and cands[0].candidate_keyframe == t and cands[0].source == "descriptor")
+    assert hits >= 19, f"top-1 retrieval found {hits}/20 revisits"
+
+
+def test_min_frame_gap_radius_or_and_rejections_with_reasons() -> None:
+    db, places = _db_of_places(30)
+    calls = []
+
+    def verify(q, c):  # accept only keyframe 12, give a reason otherwise
+        calls.append(c.keyframe_id)
+        ok = c.keyframe_id == 12
+        return VerificationResult(ok, np.eye(4) if ok else None, 0.9 if ok else 0.0, "accepted" if ok else "no", 0)
+
+    _, inst = observe(places[12], se3(180.0, (1.0, 0.0, 0.0)), seed=99)
+    # query frame 150: keyframes with frame index > 150 - 40 = 110 (ids 12..29) are too recent
+    cfg = LoopClosureConfig(min_frame_gap=40, top_k=3, radius_m=0.0, max_verifications=5)
+    q = make_keyframe(150, se3(0.0, (5.0 * 3, 0.0, 0.0)), inst, _NO_PTS)
+    det = LoopDetector(cfg, db, verify=verify)
+    assert all(c.candidate_frame <= 110 for c in det.candidates(q))
+    assert 12 not in [c.candidate_keyframe for c in det.candidates(q)]
+
+    # frame 160 lets keyframe 12 (frame 120) in; a 6 m radius around the (drifted) odometry pose at x = 15 m
+    # adds keyframes 2..4 as radius candidates even though their descriptors do not match
+    cfg = LoopClosureConfig(min_frame_gap=40, top_k=3, radius_m=6.0, radius_top_k=3, max_verifications=10)
+    det = LoopDetector(cfg, db, verify=verify)
+    q = make_keyframe(160, se3(0.0, (5.0 * 3, 0.0, 0.0)), inst, _NO_PTS)
+    cands = det.candidates(q)
+    by_id = {c.candidate_keyframe: c for c in cands}
+    assert cands[0].candidate_keyframe == 12 and cands[0].source == "descriptor"
+    assert {2, 3, 4} <= set(by_id) and all(by_id[k].source == "radius" for k in (2, 3, 4))
+    out = det.detect(q)
+    assert [r.candidate.candidate_keyframe for r in out.accepted] == [12]
+    assert calls[0] == 12 and len(calls) == 1  # max_accepted = 1 stops after the first acceptance
+
+    cfg = LoopClosureConfig(min_frame_gap=40, top_k=3, radius_m=6.0, radius_top_k=3, max_accepted=5)
+    calls.clear()
+    out = LoopDetector(cfg, db, verify=verify).detect(q)
+    assert len(out.accepted) == 1 and len(out.rejected) >= 3
+    assert all(r.verification.reason == "no" for r in out.rejected)
+    rec = out.rejected[0].to_record()
+    assert rec.accepted is False and rec.reason.startswith("no") and rec.T_match_query is None
+    rec = out.accepted[0].to_record()
+    assert rec.query_frame == 160 and rec.match_frame == 120 and rec.accepted
+
+
+def test_disabled_detector_and_empty_database() -> None:
+    _, inst = observe(make_place(5, ground_per_m2=0.0), se3(), seed=0)
+    q = make_keyframe(500, np.eye(4), inst, _NO_PTS)
+    assert LoopDetector(LoopClosureConfig(), KeyframeDatabase()).detect(q).candidates == ()
+    db, _ = _db_of_places(3)
+    det = LoopDetector(LoopClosureConfig(enabled=False, radius_m=100.0), db, verify=lambda q, c: 1 / 0)
+    assert det.detect(q).candidates == ()
