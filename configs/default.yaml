@@ -47,6 +47,34 @@ semantics:
   fps_candidates: 512
   graph_knn: 10
   gt_match_radius_m: 1.0
+matching:
+  gcn_dims:
+  - 64
+  - 64
+  - 128
+  gcn_aggregation: max
+  spatial_features: yaw_invariant
+  shape_frame: pca_yaw
+  coord_scale_m: 10.0
+  shape_scale_m: 2.0
+  shape_points: 128
+  shape_mlp_dims:
+  - 16
+  - 32
+  - 64
+  tnet: true
+  tnet_dims:
+  - 16
+  - 32
+  attention_heads: 4
+  attention_residual: true
+  use_shape_branch: true
+  use_spatial_branch: true
+  use_self_attention: true
+  use_cross_attention: true
+  sinkhorn_iterations: 50
+  match_threshold: 0.7
+  min_instances: 3
 registration:
   coarse:
     ransac_hypotheses: 1000

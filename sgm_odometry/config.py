@@ -268,11 +268,68 @@ class VizConfig(_Strict):
     log_graph_edges: bool = Field(True, description="draw the instance graph's kNN edges")
 
 
+class MatchingConfig(_Strict):
+    """DeepSGM instance matcher (paper §III-B..III-D; sgm_odometry/matching). Ablations: DeepSGM-1 =
+    use_shape_branch false, DeepSGM-2 = use_spatial_branch false, DeepSGM-3 = use_self_attention false,
+    DeepSGM-4 = use_cross_attention false. Keys other than the runtime ones (sinkhorn_iterations,
+    match_threshold, min_instances) define the architecture and must match the weights file."""
+
+    gcn_dims: list[int] = Field(
+        default_factory=lambda: [64, 64, 128], min_length=1, description="EdgeConv output widths (the last is each kind's feature width)"
+    )
+    gcn_aggregation: Literal["max", "sum"] = Field(
+        "max", description="EdgeConv neighbourhood aggregation (paper writes sum; max as in DGCNN is degree independent)"
+    )
+    spatial_features: Literal["raw", "yaw_invariant"] = Field(
+        "yaw_invariant",
+        description="raw: centroids as in the paper (frame dependent); yaw_invariant: distances, height differences and "
+        "angles relative to each node's neighbourhood (invariant to yaw and horizontal translation)",
+    )
+    shape_frame: Literal["sensor", "pca_yaw"] = Field(
+        "pca_yaw", description="frame of each instance's centred FPS points: sensor axes, or yawed onto its principal horizontal axis"
+    )
+    coord_scale_m: float = Field(10.0, gt=0.0, description="centroid coordinates / distances are divided by this")
+    shape_scale_m: float = Field(2.0, gt=0.0, description="centred instance points are divided by this")
+    shape_points: int = Field(128, ge=1, description="at most this many FPS points per instance enter the shape branch")
+    shape_mlp_dims: list[int] = Field(
+        default_factory=lambda: [16, 32, 64], min_length=1, description="PointNet shared-MLP widths (Linear+BN+ReLU) before max pooling"
+    )
+    tnet: bool = Field(True, description="estimate a 3x3 input transform H per instance (PointNet T-Net)")
+    tnet_dims: list[int] = Field(default_factory=lambda: [16, 32], min_length=1, description="T-Net shared-MLP widths")
+    attention_heads: int = Field(4, ge=1, description="heads of the self/cross attention (the paper uses one)")
+    attention_residual: bool = Field(
+        True, description="residual + LayerNorm + feed-forward around attention (false: the paper's plain weighted sum)"
+    )
+    use_shape_branch: bool = Field(True, description="PointNet shape branch (false: DeepSGM-1)")
+    use_spatial_branch: bool = Field(True, description="spatial GCN on centroids (false: DeepSGM-2)")
+    use_self_attention: bool = Field(True, description="self-attention within a scene (false: DeepSGM-3)")
+    use_cross_attention: bool = Field(True, description="cross-attention across the scenes (false: DeepSGM-4)")
+    sinkhorn_iterations: int = Field(50, ge=1, le=1000, description="Sinkhorn iterations of the optimal matching layer")
+    match_threshold: float = Field(0.7, gt=0.0, lt=1.0, description="T: a mutual best pair is a match when P_ij > T")
+    min_instances: int = Field(3, ge=1, description="fewer instances on either side: no matches (caller falls back)")
+
+    @field_validator("gcn_dims", "shape_mlp_dims", "tnet_dims")
+    @classmethod
+    def _positive_widths(cls, v: list[int]) -> list[int]:
+        if any(d < 1 for d in v):
+            raise ValueError("layer widths must be positive")
+        return v
+
+    @field_validator("attention_heads")
+    @classmethod
+    def _heads_ok(cls, v: int, info: Any) -> int:
+        dims = info.data.get("gcn_dims")
+        if dims and dims[-1] % v:
+            raise ValueError(f"attention_heads must divide the feature width {dims[-1]} (last gcn_dims)")
+        return v
+
+
 class Config(_Strict):
     """Root configuration."""
 
     data: DataConfig = Field(default_factory=DataConfig)
     semantics: SemanticsConfig = Field(default_factory=SemanticsConfig)
+    matching: MatchingConfig = Field(default_factory=MatchingConfig)
     registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
     odometry: OdometryConfig = Field(default_factory=OdometryConfig)
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)

@@ -1,0 +1,11 @@
+"""DeepSGM instance matching (paper §III-B..III-E) in torch.
+
+Modules (import them directly; this package itself imports nothing heavy):
+  model              DeepSGM network: EdgeConv GCNs, PointNet + T-Net, self/cross attention, affinity, dustbin
+  optimal_transport  dustbin-augmented log-domain Sinkhorn
+  batching           collate Instances + InstanceGraph into padded tensors with masks; GT match targets
+  loss               -sum log P over GT matches and dustbins
+  matcher            DeepSGMMatcher facade, weights file format, hard mutual matches
+  augment            rigid / yaw augmentation of instance sets (numpy)
+  synthetic          synthetic instance sets and pairs for tests and benchmarks (numpy)
+"""

@@ -1,0 +1,235 @@
+"""DeepSGM matcher facade: weights file IO, inference on one pair of scans, hard matches.
+
+Weights file (``.pt``, written by :func:`save_weights`): ``torch.save`` of a dict
+``{"metadata": {...}, "state_dict": model.state_dict()}`` with metadata keys ``format``
+(``sgm-odometry/deepsgm-weights``), ``version`` (int), ``architecture`` (the architecture keys of
+``matching`` config), ``architecture_hash``, ``class_names``, ``ablation`` (DeepSGM / DeepSGM-1..4 / custom),
+``torch_version`` and ``extra`` (free form: data, seed, epochs, metrics). Loaded with
+``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from sgm_odometry.config import Config, MatchingConfig
+from sgm_odometry.errors import ModelError
+from sgm_odometry.matching.batching import collate_instances
+from sgm_odometry.matching.model import RUNTIME_KEYS, DeepSGM, ablation_name
+from sgm_odometry.types import InstanceGraph, Instances, Matches
+
+log = logging.getLogger(__name__)
+
+WEIGHTS_FORMAT = "sgm-odometry/deepsgm-weights"
+WEIGHTS_VERSION = 1
+
+
+def architecture_dict(cfg: MatchingConfig) -> dict[str, Any]:
+    """The keys of ``cfg`` that define the network (everything but the runtime keys)."""
+    return {k: v for k, v in cfg.model_dump(mode="json").items() if k not in RUNTIME_KEYS}
+
+
+def architecture_hash(cfg: MatchingConfig, class_names: tuple[str, ...]) -> str:
+    """Short stable hash of the architecture keys and the class list."""
+    blob = json.dumps({"arch": architecture_dict(cfg), "classes": list(class_names)}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def class_names_of(config: Config) -> tuple[str, ...]:
+    """Instance class names in config order (the one-hot layout the matcher expects)."""
+    return tuple(config.semantics.classes)
+
+
+def save_weights(
+    model: DeepSGM, path: Path | str, class_names: tuple[str, ...], extra: dict[str, Any] | None = None
+) -> Path:
+    """Write ``model``'s weights and metadata to ``path`` (parent directories must exist)."""
+    if len(class_names) != model.num_classes:
+        raise ModelError(f"{path}: {len(class_names)} class names for a model with {model.num_classes} classes")
+    meta = {
+        "format": WEIGHTS_FORMAT,
+        "version": WEIGHTS_VERSION,
+        "architecture": architecture_dict(model.cfg),
+        "architecture_hash": architecture_hash(model.cfg, class_names),
+        "class_names": list(class_names),
+        "ablation": ablation_name(model.cfg),
+        "torch_version": torch.__version__,
+        "extra": dict(extra or {}),
+    }
+    path = Path(path)
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    torch.save({"metadata": meta, "state_dict": state}, path)
+    return path
+
+
+def read_weights(path: Path | str, device: torch.device | str = "cpu") -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """Load and sanity-check a weights file; returns (metadata, state_dict). Raises ModelError."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"{path}: weights file not found; train one with `sgm-odometry train` or use the shipped weights")
+    try:
+        blob = torch.load(path, map_location=device, weights_only=True)
+    except Exception as err:  # torch raises many kinds (pickle, zip, runtime) for a bad file
+        raise ModelError(f"{path}: not a readable DeepSGM weights file ({type(err).__name__}: {err}); re-export it") from None
+    if not isinstance(blob, dict) or "metadata" not in blob or "state_dict" not in blob:
+        raise ModelError(f"{path}: not a DeepSGM weights file (expected keys 'metadata' and 'state_dict')")
+    meta = blob["metadata"]
+    if not isinstance(meta, dict) or meta.get("format") != WEIGHTS_FORMAT:
+        raise ModelError(f"{path}: unknown weights format {meta.get('format') if isinstance(meta, dict) else None!r}")
+    version = meta.get("version")
+    if not isinstance(version, int) or version > WEIGHTS_VERSION:
+        raise ModelError(f"{path}: weights format version {version!r} is newer than supported ({WEIGHTS_VERSION}); upgrade sgm-odometry")
+    return meta, blob["state_dict"]
+
+
+def hard_matches(prob: NDArray[np.float64], threshold: float) -> Matches:
+    """Mutual hard matches from a (M+1, N+1) assignment probability matrix with the dustbin last.
+
+    (i, j) is a match when j is i's best column (over Y and the dustbin), i is j's best row (over X and
+    the dustbin) and P_ij > threshold. Everything else is unmatched.
+    """
+    m, n = prob.shape[0] - 1, prob.shape[1] - 1
+    if m <= 0 or n <= 0:
+        return Matches(np.zeros((0, 2), np.int64), np.zeros(0), np.arange(max(m, 0)), np.arange(max(n, 0)))
+    best_col = prob[:m].argmax(1)  # may be the dustbin (n)
+    best_row = prob[:, :n].argmax(0)
+    i = np.arange(m)
+    j = best_col
+    ok = (j < n)
+    ok[ok] &= best_row[j[ok]] == i[ok]
+    ok[ok] &= prob[i[ok], j[ok]] > threshold
+    pairs = np.column_stack([i[ok], j[ok]]).astype(np.int64)
+    scores = prob[pairs[:, 0], pairs[:, 1]].astype(np.float64)
+    ux = np.setdiff1d(np.arange(m), pairs[:, 0]).astype(np.int64)
+    uy = np.setdiff1d(np.arange(n), pairs[:, 1]).astype(np.int64)
+    return Matches(pairs, scores, ux, uy)
+
+
+def _empty(m: int, n: int) -> Matches:
+    return Matches(np.zeros((0, 2), np.int64), np.zeros(0), np.arange(m, dtype=np.int64), np.arange(n, dtype=np.int64))
+
+
+@dataclass(frozen=True)
+class MatchResult:
+    """Outcome of matching scan X (M instances) against scan Y (N instances).
+
+    Attributes:
+        matches: hard mutual matches with P_ij > T (``matches.scores`` = P_ij).
+        assignment: (M+1, N+1) float64 soft assignment P̄ (dustbin last row / column); zeros when skipped.
+        status: ``ok``, ``too_few_instances``, ``non_finite_input`` or ``no_match_above_threshold``.
+    """
+
+    matches: Matches
+    assignment: NDArray[np.float64]
+    status: str
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+class DeepSGMMatcher:
+    """Match the semantic instances of two scans with DeepSGM.
+
+    Args:
+        config: root configuration (``matching`` stage; class list from ``semantics.classes``).
+        weights_path: weights file read on the first :meth:`match` (or by :meth:`load_weights`); nothing is
+            read in the constructor.
+        device: torch device for inference (default CPU).
+    """
+
+    def __init__(self, config: Config, weights_path: Path | str | None = None, device: torch.device | str = "cpu") -> None:
+        self.config = config
+        self.cfg = config.matching
+        self.class_names = class_names_of(config)
+        self.device = torch.device(device)
+        self.weights_path = Path(weights_path) if weights_path is not None else None
+        self.model = DeepSGM(self.cfg, len(self.class_names)).to(self.device).eval()
+        self.metadata: dict[str, Any] | None = None
+
+    @classmethod
+    def from_model(cls, model: DeepSGM, config: Config) -> "DeepSGMMatcher":
+        """Wrap an in-memory (e.g. freshly trained) model; its parameters are used as they are."""
+        out = cls(config, device=next(model.parameters()).device)
+        if model.num_classes != len(out.class_names):
+            raise ModelError(f"model has {model.num_classes} classes, config semantics.classes has {len(out.class_names)}")
+        out.model = model
+        out.metadata = {"source": "in-memory model", "ablation": ablation_name(model.cfg)}
+        return out
+
+    @property
+    def loaded(self) -> bool:
+        return self.metadata is not None
+
+    def load_weights(self, path: Path | str | None = None) -> dict[str, Any]:
+        """Load weights (default: ``weights_path``) after checking they fit the configuration. Returns metadata.
+
+        Raises:
+            ModelError: file missing or unreadable, other format/version, other class list or architecture.
+        """
+        path = Path(path) if path is not None else self.weights_path
+        if path is None:
+            raise ModelError("no weights file given: pass weights_path to DeepSGMMatcher or call load_weights(path)")
+        meta, state = read_weights(path, self.device)
+        names = tuple(meta.get("class_names", ()))
+        if names != self.class_names:
+            raise ModelError(f"{path}: weights were trained for classes {list(names)}, config semantics.classes is {list(self.class_names)}")
+        want = architecture_dict(self.cfg)
+        have = meta.get("architecture", {})
+        diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))
+        if diff:
+            detail = ", ".join(f"{k}: file {have.get(k)!r} vs config {want.get(k)!r}" for k in diff[:4])
+            raise ModelError(f"{path}: architecture differs from config matching ({detail}); use the matching config the weights were trained with")
+        try:
+            self.model.load_state_dict(state, strict=True)
+        except RuntimeError as err:
+            raise ModelError(f"{path}: weights do not fit the model ({str(err).splitlines()[0]}); re-export them") from None
+        self.model.eval()
+        self.metadata = meta
+        self.weights_path = path
+        log.info("loaded DeepSGM weights %s (%s, hash %s)", path, meta.get("ablation"), meta.get("architecture_hash"))
+        return meta
+
+    def match(self, inst_x: Instances, graph_x: InstanceGraph, inst_y: Instances, graph_y: InstanceGraph) -> Matches:
+        """Hard matches (X rows, Y columns); empty Matches when either side has too few instances."""
+        return self.match_detailed(inst_x, graph_x, inst_y, graph_y).matches
+
+    def match_detailed(self, inst_x: Instances, graph_x: InstanceGraph, inst_y: Instances, graph_y: InstanceGraph) -> MatchResult:
+        """Matches plus the soft assignment matrix and a status (see :class:`MatchResult`).
+
+        Raises:
+            ModelError: no weights available, or instances built for another class list.
+        """
+        m, n = len(inst_x), len(inst_y)
+        if not self.loaded:
+            self.load_weights()
+        for side, inst in (("X", inst_x), ("Y", inst_y)):
+            if inst.class_names != self.class_names:
+                raise ModelError(f"scan {side} instances use classes {list(inst.class_names)}, config semantics.classes is {list(self.class_names)}")
+        if min(m, n) < self.cfg.min_instances:
+            return MatchResult(_empty(m, n), np.zeros((m + 1, n + 1)), "too_few_instances")
+        if not (np.isfinite(inst_x.centroids_m).all() and np.isfinite(inst_y.centroids_m).all()
+                and np.isfinite(inst_x.fps_points_m).all() and np.isfinite(inst_y.fps_points_m).all()):
+            return MatchResult(_empty(m, n), np.zeros((m + 1, n + 1)), "non_finite_input")
+        bx = collate_instances([inst_x], [graph_x], device=self.device)
+        by = collate_instances([inst_y], [graph_y], device=self.device)
+        was_training = self.model.training
+        self.model.eval()
+        try:
+            with torch.inference_mode():
+                log_p = self.model(bx, by, fast_sinkhorn=True)[0]
+        finally:
+            self.model.train(was_training)
+        prob = torch.exp(log_p).double().cpu().numpy()
+        matches = hard_matches(prob, self.cfg.match_threshold)
+        status = "ok" if len(matches) else "no_match_above_threshold"
+        return MatchResult(matches, prob, status)

@@ -1,0 +1,426 @@
+"""DeepSGM network (paper §III-B..III-D) in torch: GCNs, PointNet-like shape branch, attention, optimal matching.
+
+Per scene (M instances): spatial EdgeConv GCN on centroids, semantic EdgeConv GCN on one-hot classes (same
+structure, separate weights), PointNet with T-Net on each instance's K centred FPS points. Each of the three
+kinds then passes self-attention (within the scene) and cross-attention (across the two scenes); the kinds
+are concatenated into F; affinity A = F_X W F_Y^T / sqrt(D); a learned dustbin score z; log-domain Sinkhorn.
+
+Beyond the paper (all switchable in :class:`~sgm_odometry.config.MatchingConfig`):
+  * EdgeConv aggregates with max (DGCNN) by default; the paper's sum is ``gcn_aggregation: sum``.
+  * attention: multi-head, scaled by 1/sqrt(d), residual + LayerNorm + feed-forward (the paper's plain
+    weighted sum replaces each feature by a mixture of the *other* scene's features, so an instance loses
+    its own identity after cross-attention; ``attention_residual: false`` gives the paper's form).
+  * affinity divided by sqrt(D); W starts as the identity.
+  * ``spatial_features: yaw_invariant`` (default) feeds the first EdgeConv layer with edge features that are
+    invariant to yaw and horizontal translation instead of raw centroids; ``shape_frame: pca_yaw`` rotates
+    each instance's points onto its principal horizontal axis. Together the network output is invariant
+    to any yaw of either scan (reverse revisits), not just approximately after augmentation.
+
+Masking: padded instances never influence real ones: they are excluded from EdgeConv neighbourhoods
+(neighbour index -1), from batch-norm statistics (training mode normalises real rows only), from
+attention keys and from Sinkhorn marginals, and their features are zeroed after every stage.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from sgm_odometry.config import MatchingConfig
+from sgm_odometry.matching.batching import InstanceBatch
+from sgm_odometry.matching.optimal_transport import log_sinkhorn
+
+#: MatchingConfig overrides reproducing the paper's ablation variants (Table of §IV-D).
+ABLATIONS: dict[str, dict[str, bool]] = {
+    "DeepSGM": {},
+    "DeepSGM-1": {"use_shape_branch": False},
+    "DeepSGM-2": {"use_spatial_branch": False},
+    "DeepSGM-3": {"use_self_attention": False},
+    "DeepSGM-4": {"use_cross_attention": False},
+}
+
+#: keys of MatchingConfig that do not change the architecture (may differ from the weights file's).
+RUNTIME_KEYS = frozenset({"sinkhorn_iterations", "match_threshold", "min_instances"})
+
+
+def ablation_name(cfg: MatchingConfig) -> str:
+    """The paper's name for this configuration's branch/attention switches, or ``custom``."""
+    flags = {k: getattr(cfg, k) for k in ("use_shape_branch", "use_spatial_branch", "use_self_attention", "use_cross_attention")}
+    for name, over in ABLATIONS.items():
+        if all(flags[k] == over.get(k, True) for k in flags):
+            return name
+    return "custom"
+
+
+class MaskedBatchNorm(nn.BatchNorm1d):
+    """BatchNorm over the channel (last) axis of (..., C) whose training statistics use real rows only.
+
+    In training mode the mean/variance (and running statistics) come from rows where ``mask`` is True;
+    other rows are returned as 0. In eval mode running statistics are applied to every row.
+    """
+
+    def forward(self, x: Tensor, mask: Tensor) -> Tensor:  # type: ignore[override]
+        c = x.shape[-1]
+        if not self.training:
+            y = F.batch_norm(x.reshape(-1, c), self.running_mean, self.running_var, self.weight, self.bias, False, 0.0, self.eps)
+            return y.view_as(x)
+        rows = x[mask]
+        if rows.shape[0] < 2:  # statistics undefined; normalise with running stats
+            y = F.batch_norm(rows, self.running_mean, self.running_var, self.weight, self.bias, False, 0.0, self.eps)
+        else:
+            if self.num_batches_tracked is not None:
+                self.num_batches_tracked.add_(1)
+            y = F.batch_norm(rows, self.running_mean, self.running_var, self.weight, self.bias, True, self.momentum, self.eps)
+        out = x.new_zeros(x.shape)
+        out[mask] = y
+        return out
+
+
+class LinearBNAct(nn.Module):
+    """Linear -> masked BatchNorm -> activation on (..., C_in). In eval mode BN is folded into the Linear."""
+
+    def __init__(self, c_in: int, c_out: int, act: str = "relu") -> None:
+        super().__init__()
+        self.linear = nn.Linear(c_in, c_out, bias=False)
+        self.bn = MaskedBatchNorm(c_out)
+        self.act = act
+
+    def _act(self, y: Tensor, inplace: bool = False) -> Tensor:
+        if self.act == "relu":
+            return y.relu_() if inplace else F.relu(y)
+        return F.leaky_relu(y, 0.2, inplace=inplace)
+
+    def folded(self) -> tuple[Tensor, Tensor]:
+        """Eval-mode weight (C_out, C_in) and bias (C_out,) with the batch norm folded in."""
+        bn = self.bn
+        scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
+        return self.linear.weight * scale[:, None], bn.bias - bn.running_mean * scale
+
+    def forward(self, x: Tensor, mask: Tensor) -> Tensor:
+        if self.training:
+            return self._act(self.bn(self.linear(x), mask))
+        w, b = self.folded()
+        y = torch.addmm(b, x.reshape(-1, x.shape[-1]), w.t()).view(*x.shape[:-1], -1)
+        return self._act(y, inplace=True)
+
+
+def gather_neighbors(x: Tensor, neighbors: Tensor) -> Tensor:
+    """x (B, L, C), neighbors (B, L, k) with -1 padding -> (B, L, k, C) neighbour features (0 for padding)."""
+    bsz, length, k = neighbors.shape
+    idx = neighbors.clamp_min(0).reshape(bsz, length * k, 1).expand(-1, -1, x.shape[-1])
+    out = torch.gather(x, 1, idx).view(bsz, length, k, x.shape[-1])
+    return out * (neighbors >= 0)[..., None].to(x.dtype)
+
+
+class EdgeConvGCN(nn.Module):
+    """Stack of EdgeConv layers on a fixed kNN graph: h_i' = AGG_j phi(h_i, h_i - h_j) (paper eq. 1-2).
+
+    The first layer takes a precomputed edge input (B, L, k, C_e) so that the spatial branch can feed
+    yaw-invariant edge features; later layers build [h_i, h_i - h_j] from the previous layer.
+    """
+
+    def __init__(self, edge_in: int, dims: list[int], aggregation: str) -> None:
+        super().__init__()
+        layers = []
+        c = edge_in
+        for d in dims:
+            layers.append(LinearBNAct(c, d, act="leaky"))
+            c = 2 * d
+        self.layers = nn.ModuleList(layers)
+        self.aggregation = aggregation
+
+    def _aggregate(self, e: Tensor, edge_mask: Tensor) -> Tensor:
+        m = edge_mask[..., None]
+        if self.aggregation == "sum":
+            return e.masked_fill(~m, 0.0).sum(2)
+        neg = torch.finfo(e.dtype).min
+        out = torch.where(m, e, torch.full((), neg, dtype=e.dtype, device=e.device)).amax(2)
+        return torch.where(edge_mask.any(2, keepdim=True), out, torch.zeros((), dtype=e.dtype, device=e.device))
+
+    def forward(self, edge_input: Tensor, neighbors: Tensor, node_mask: Tensor) -> Tensor:
+        """edge_input (B, L, k, C_e), neighbors (B, L, k), node_mask (B, L) -> (B, L, dims[-1])."""
+        edge_mask = (neighbors >= 0) & node_mask[..., None]
+        h = self._aggregate(self.layers[0](edge_input, edge_mask), edge_mask)
+        for layer in self.layers[1:]:
+            hj = gather_neighbors(h, neighbors)
+            hi = h[:, :, None, :].expand_as(hj)
+            h = self._aggregate(layer(torch.cat([hi, hi - hj], -1), edge_mask), edge_mask)
+        return h.masked_fill(~node_mask[..., None], 0.0)
+
+
+def paper_edge_input(x: Tensor, neighbors: Tensor) -> Tensor:
+    """[x_i, x_i - x_j] per edge (B, L, k, 2C) for node features x (B, L, C)."""
+    xj = gather_neighbors(x, neighbors)
+    xi = x[:, :, None, :].expand_as(xj)
+    return torch.cat([xi, xi - xj], -1)
+
+
+def yaw_invariant_edge_input(centroids: Tensor, neighbors: Tensor, scale_m: float) -> Tensor:
+    """Edge features invariant to yaw and horizontal translation, (B, L, k, 6).
+
+    Per edge i->j: [z_i, |m_i|, d_xy(i,j), z_j - z_i, cos a_ij, sin a_ij] with lengths / ``scale_m``, where
+    m_i is the mean horizontal offset from i to its neighbours and a_ij the angle of (o_j - o_i)_xy measured
+    from m_i (a local reference direction that rotates with the scene). z is the height in the LiDAR frame.
+    """
+    valid = (neighbors >= 0)[..., None].to(centroids.dtype)
+    oj = gather_neighbors(centroids, neighbors)
+    d = (oj - centroids[:, :, None, :]) * valid  # (B, L, k, 3)
+    dxy = d[..., :2]
+    cnt = valid.sum(2).clamp_min(1.0)
+    mean = dxy.sum(2) / cnt  # (B, L, 2)
+    mean_norm = mean.norm(dim=-1, keepdim=True)  # (B, L, 1)
+    dist = dxy.norm(dim=-1, keepdim=True)  # (B, L, k, 1)
+    eps = 1e-6
+    ref = mean / (mean_norm + eps)
+    dot = (dxy * ref[:, :, None, :]).sum(-1, keepdim=True)
+    crs = (ref[:, :, None, 0:1] * dxy[..., 1:2] - ref[:, :, None, 1:2] * dxy[..., 0:1])
+    cos = dot / (dist + eps)
+    sin = crs / (dist + eps)
+    k = neighbors.shape[2]
+    zi = centroids[:, :, None, 2:3].expand(-1, -1, k, -1)
+    mi = mean_norm[:, :, None, :].expand(-1, -1, k, -1)
+    feats = torch.cat([zi / scale_m, mi / scale_m, dist / scale_m, d[..., 2:3] / scale_m, cos, sin], -1)
+    return feats * valid
+
+
+def canonical_instance_points(points: Tensor, centroids: Tensor, frame: str) -> Tensor:
+    """Centre (B, L, K, 3) points on their instance centroid (B, L, 3); for ``pca_yaw`` also yaw them so
+    that the principal horizontal axis is +x (sign fixed by the third moment along it)."""
+    p = points - centroids[:, :, None, :]
+    if frame != "pca_yaw":
+        return p
+    x, y = p[..., 0], p[..., 1]
+    sxx = (x * x).mean(-1)
+    syy = (y * y).mean(-1)
+    sxy = (x * y).mean(-1)
+    theta = 0.5 * torch.atan2(2.0 * sxy, sxx - syy)  # (B, L)
+    c, s = torch.cos(theta), torch.sin(theta)
+    proj = x * c[..., None] + y * s[..., None]
+    flip = (proj**3).mean(-1) < 0
+    c = torch.where(flip, -c, c)
+    s = torch.where(flip, -s, s)
+    xr = x * c[..., None] + y * s[..., None]
+    yr = -x * s[..., None] + y * c[..., None]
+    return torch.stack([xr, yr, p[..., 2]], -1)
+
+
+class PointMLP(nn.Module):
+    """Shared per-point MLP (Linear+BN+ReLU per layer) followed by max pooling over the K points."""
+
+    def __init__(self, c_in: int, dims: list[int]) -> None:
+        super().__init__()
+        layers = []
+        c = c_in
+        for d in dims:
+            layers.append(LinearBNAct(c, d, act="relu"))
+            c = d
+        self.layers = nn.ModuleList(layers)
+
+    def forward(self, pts: Tensor, node_mask: Tensor) -> Tensor:
+        """pts (B, L, K, C), node_mask (B, L) -> (B, L, dims[-1])."""
+        pmask = node_mask[:, :, None].expand(pts.shape[:3])
+        h = pts
+        if self.training:
+            for layer in self.layers:
+                h = layer(h, pmask)
+            return h.amax(2)
+        for layer in self.layers[:-1]:
+            h = layer(h, pmask)
+        # eval: max_k relu(W h_k + b) = relu(max_k (W h_k) + b), so the bias and ReLU run after pooling
+        w, b = self.layers[-1].folded()
+        bsz, length, k, c = h.shape
+        y = torch.mm(h.reshape(-1, c), w.t()).view(bsz, length, k, -1).amax(2)
+        return y.add_(b).relu_()
+
+
+class ShapeBranch(nn.Module):
+    """PointNet-like global shape feature of each instance (paper §III-B, eq. 3-4) with a 3x3 T-Net."""
+
+    def __init__(self, cfg: MatchingConfig, out_dim: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.tnet: PointMLP | None = None
+        if cfg.tnet:
+            self.tnet = PointMLP(3, list(cfg.tnet_dims))
+            self.tnet_head = nn.Linear(cfg.tnet_dims[-1], 9)
+            nn.init.normal_(self.tnet_head.weight, std=1e-3)  # near identity, but gradients reach the T-Net
+            nn.init.zeros_(self.tnet_head.bias)
+        self.mlp = PointMLP(3, list(cfg.shape_mlp_dims))
+        self.head = nn.Linear(cfg.shape_mlp_dims[-1], out_dim)
+
+    def forward(self, points: Tensor, centroids: Tensor, node_mask: Tensor) -> Tensor:
+        """points (B, L, K, 3) absolute [m], centroids (B, L, 3) [m] -> (B, L, out_dim)."""
+        k = points.shape[2]
+        if k > self.cfg.shape_points:
+            step = k / self.cfg.shape_points
+            idx = (torch.arange(self.cfg.shape_points, device=points.device) * step).long()
+            points = points[:, :, idx]
+        p = canonical_instance_points(points, centroids, self.cfg.shape_frame) / self.cfg.shape_scale_m
+        if self.tnet is not None:
+            t = self.tnet_head(self.tnet(p, node_mask))  # (B, L, 9)
+            h_mat = t.view(*t.shape[:2], 3, 3) + torch.eye(3, dtype=p.dtype, device=p.device)
+            # p~^T = H p^T, written out (a batched 3x3 matmul per instance is slow on CPU)
+            p = p[..., 0:1] * h_mat[:, :, None, :, 0] + p[..., 1:2] * h_mat[:, :, None, :, 1] + p[..., 2:3] * h_mat[:, :, None, :, 2]
+        out = self.head(self.mlp(p, node_mask))
+        return out.masked_fill(~node_mask[..., None], 0.0)
+
+
+class AttentionLayer(nn.Module):
+    """Attention of queries x (B, L, d) over a source set (B, S, d) (paper eq. 5-12).
+
+    Self-attention: source = x (same scene); cross-attention: source = the other scene. q = W1 x + b1,
+    [k; v] = [W2; W3] src + b. With ``residual`` the message is projected and added back with LayerNorm and
+    a feed-forward block; without, the output is the plain weighted sum of values as in the paper.
+    """
+
+    def __init__(self, dim: int, heads: int, residual: bool) -> None:
+        super().__init__()
+        self.heads = heads
+        self.q = nn.Linear(dim, dim)
+        self.kv = nn.Linear(dim, 2 * dim)
+        self.residual = residual
+        if residual:
+            self.proj = nn.Linear(dim, dim)
+            self.norm1 = nn.LayerNorm(dim)
+            self.ffn = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(), nn.Linear(2 * dim, dim))
+            self.norm2 = nn.LayerNorm(dim)
+
+    def forward(self, x: Tensor, x_mask: Tensor, src: Tensor, src_mask: Tensor) -> Tensor:
+        bsz, length, dim = x.shape
+        s_len = src.shape[1]
+        h = self.heads
+        dh = dim // h
+        q = self.q(x).view(bsz, length, h, dh).transpose(1, 2)
+        k, v = self.kv(src).view(bsz, s_len, 2, h, dh).permute(2, 0, 3, 1, 4)
+        logits = torch.matmul(q, k.transpose(-1, -2)) / math.sqrt(dh)  # (B, h, L, S)
+        neg = torch.finfo(logits.dtype).min
+        logits = logits.masked_fill(~src_mask[:, None, None, :], neg)
+        msg = torch.matmul(torch.softmax(logits, -1), v).transpose(1, 2).reshape(bsz, length, dim)
+        if self.residual:
+            out = self.norm1(x + self.proj(msg))
+            out = self.norm2(out + self.ffn(out))
+        else:
+            out = msg
+        return out.masked_fill(~x_mask[..., None], 0.0)
+
+
+def _pad_to(t: Tensor, length: int, dim: int, value: float | int | bool = 0) -> Tensor:
+    extra = length - t.shape[dim]
+    if extra <= 0:
+        return t
+    shape = list(t.shape)
+    shape[dim] = extra
+    return torch.cat([t, torch.full(shape, value, dtype=t.dtype, device=t.device)], dim)
+
+
+def _stack_sides(x: InstanceBatch, y: InstanceBatch) -> InstanceBatch:
+    """Both scenes of every pair in one (2B, L) batch, L = max(M, N), so shared weights run once."""
+    length = max(x.max_instances, y.max_instances)
+    k = max(x.neighbors.shape[2], y.neighbors.shape[2])
+
+    def side(b: InstanceBatch) -> list[Tensor]:
+        nb = _pad_to(_pad_to(b.neighbors, length, 1, -1), k, 2, -1)
+        return [
+            _pad_to(b.centroids_m, length, 1),
+            _pad_to(b.one_hot, length, 1),
+            _pad_to(b.points_m, length, 1),
+            nb,
+            _pad_to(b.mask, length, 1, False),
+        ]
+
+    return InstanceBatch(*(torch.cat([a, c], 0) for a, c in zip(side(x), side(y))))
+
+
+class DeepSGM(nn.Module):
+    """DeepSGM matcher network. ``forward(x, y)`` -> (B, M+1, N+1) log assignment (dustbin last).
+
+    Args:
+        cfg: matching configuration (architecture, ablation switches, Sinkhorn iterations).
+        num_classes: C, the length of the one-hot class vectors.
+
+    Construction only creates randomly initialised parameters (no IO, no weights).
+    """
+
+    def __init__(self, cfg: MatchingConfig, num_classes: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.num_classes = num_classes
+        dims = list(cfg.gcn_dims)
+        self.dim = dims[-1]
+        self.kinds: list[str] = []
+        self.semantic_gcn = EdgeConvGCN(2 * num_classes, dims, cfg.gcn_aggregation)
+        self.kinds.append("semantic")
+        self.spatial_gcn: EdgeConvGCN | None = None
+        if cfg.use_spatial_branch:
+            edge_in = 6  # yaw_invariant: 6 features; raw: [o_i, o_i - o_j] = 3 + 3
+            self.spatial_gcn = EdgeConvGCN(edge_in, dims, cfg.gcn_aggregation)
+            self.kinds.append("spatial")
+        self.shape_branch: ShapeBranch | None = None
+        if cfg.use_shape_branch:
+            self.shape_branch = ShapeBranch(cfg, self.dim)
+            self.kinds.append("shape")
+        self.self_attention = nn.ModuleDict()
+        self.cross_attention = nn.ModuleDict()
+        for kind in self.kinds:
+            if cfg.use_self_attention:
+                self.self_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual)
+            if cfg.use_cross_attention:
+                self.cross_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual)
+        feat = self.dim * len(self.kinds)
+        self.feature_dim = feat
+        self.affinity = nn.Parameter(torch.eye(feat))
+        self.dustbin = nn.Parameter(torch.tensor(1.0))
+
+    # -- encoders ---------------------------------------------------------------------------------
+
+    def encode(self, batch: InstanceBatch) -> dict[str, Tensor]:
+        """Per-kind instance features before attention: {kind: (B, L, d)}."""
+        mask, nb = batch.mask, batch.neighbors
+        out: dict[str, Tensor] = {}
+        out["semantic"] = self.semantic_gcn(paper_edge_input(batch.one_hot, nb), nb, mask)
+        if self.spatial_gcn is not None:
+            if self.cfg.spatial_features == "yaw_invariant":
+                e = yaw_invariant_edge_input(batch.centroids_m, nb, self.cfg.coord_scale_m)
+            else:
+                e = paper_edge_input(batch.centroids_m / self.cfg.coord_scale_m, nb)
+            out["spatial"] = self.spatial_gcn(e, nb, mask)
+        if self.shape_branch is not None:
+            out["shape"] = self.shape_branch(batch.points_m, batch.centroids_m, mask)
+        return out
+
+    def features(self, x: InstanceBatch, y: InstanceBatch) -> tuple[Tensor, Tensor]:
+        """Final instance features F_X (B, M, D) and F_Y (B, N, D) after attention, padded rows zero."""
+        bsz, m, n = x.batch_size, x.max_instances, y.max_instances
+        if y.batch_size != bsz:
+            raise ValueError(f"batch sizes differ: {bsz} and {y.batch_size}")
+        enc = self.encode(_stack_sides(x, y))
+        mx, my = x.mask, y.mask
+        fx_all, fy_all = [], []
+        for kind in self.kinds:
+            fx, fy = enc[kind][:bsz, :m], enc[kind][bsz:, :n]
+            if kind in self.self_attention:
+                att = self.self_attention[kind]
+                fx, fy = att(fx, mx, fx, mx), att(fy, my, fy, my)
+            if kind in self.cross_attention:
+                att = self.cross_attention[kind]
+                fx, fy = att(fx, mx, fy, my), att(fy, my, fx, mx)
+            fx_all.append(fx)
+            fy_all.append(fy)
+        return torch.cat(fx_all, -1), torch.cat(fy_all, -1)
+
+    def scores(self, fx: Tensor, fy: Tensor) -> Tensor:
+        """Affinity A = F_X W F_Y^T / sqrt(D), (B, M, N)."""
+        return torch.einsum("bmd,de,bne->bmn", fx, self.affinity, fy) / math.sqrt(self.feature_dim)
+
+    def forward(self, x: InstanceBatch, y: InstanceBatch, fast_sinkhorn: bool | None = None) -> Tensor:
+        """Log assignment (B, M+1, N+1) of X's instances (rows) to Y's (columns), dustbin last, padding -inf.
+
+        ``fast_sinkhorn`` defaults to True when gradients are disabled (inference) and False otherwise.
+        """
+        fx, fy = self.features(x, y)
+        if fast_sinkhorn is None:
+            fast_sinkhorn = not torch.is_grad_enabled()
+        return log_sinkhorn(self.scores(fx, fy), self.dustbin, x.mask, y.mask, self.cfg.sinkhorn_iterations, fast=fast_sinkhorn)
