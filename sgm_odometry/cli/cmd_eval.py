@@ -36,7 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                     help="sensor frame of the estimates (default camera); lidar needs --calib/--calib-dir")
     fr.add_argument("--calib", type=Path, metavar="calib.txt", help="KITTI calib with Tr (velodyne -> camera)")
     fr.add_argument("--calib-dir", type=Path, metavar="DIR",
-                    help="with --gt-dir: calib per sequence as DIR/XX/calib.txt, DIR/sequences/XX/calib.txt or DIR/XX.txt")
+                    help="with --gt-dir: calib per sequence as DIR/XX/calib.txt, DIR/sequences/XX/calib.txt "
+                    "or DIR/XX.txt")
     fr.add_argument("--gt-times", type=Path, metavar="times.txt",
                     help="GT timestamps: associate TUM estimates by time (nearest within --max-dt)")
     fr.add_argument("--max-dt", type=float, default=0.01, metavar="S", help="time association tolerance [s]")
@@ -79,6 +80,8 @@ def _collect(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     if single:
         if args.gt is None or not args.est:
             raise EvaluationError("--gt and at least one --est are both required")
+        if args.calib_dir is not None or args.seqs:
+            raise EvaluationError("--calib-dir/--seqs go with --gt-dir/--est-dir; use --calib with --gt/--est")
         calib = read_calib(args.calib) if args.calib is not None else None
         for est in args.est:
             name = est.name
@@ -91,6 +94,8 @@ def _collect(args: argparse.Namespace):  # type: ignore[no-untyped-def]
         return methods, str(args.gt)
     if args.gt_dir is None or not args.est_dir:
         raise EvaluationError("--gt-dir and at least one --est-dir are both required")
+    if args.gt_times is not None or args.loops is not None:
+        raise EvaluationError("--gt-times and --loops work with --gt/--est (one sequence), not with --gt-dir")
     if not args.gt_dir.is_dir():
         raise EvaluationError(f"{args.gt_dir}: GT folder not found")
     gt_files = {p.stem: p for p in sorted(args.gt_dir.glob("*.txt"))}

@@ -46,7 +46,9 @@ class AteResult:
         return align_poses(self.T_gt_est, self.scale, est_poses)
 
 
-def ate(gt_positions_m: NDArray[np.float64], est_positions_m: NDArray[np.float64], align: Alignment = "se3") -> AteResult:
+def ate(
+    gt_positions_m: NDArray[np.float64], est_positions_m: NDArray[np.float64], align: Alignment = "se3"
+) -> AteResult:
     """ATE of (N,3) estimated positions against (N,3) GT positions [m] (same frame, row k <-> row k)."""
     g = np.asarray(gt_positions_m, dtype=np.float64)
     e = np.asarray(est_positions_m, dtype=np.float64)

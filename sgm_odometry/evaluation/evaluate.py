@@ -112,7 +112,9 @@ def evaluate_method(
         if not short_ok:
             raise
         note = str(err)
-    return MethodEvaluation(name=name, sequences=seqs, kitti=kitti, kitti_note=note, align=align, float32_devkit=float32_devkit)
+    return MethodEvaluation(
+        name=name, sequences=seqs, kitti=kitti, kitti_note=note, align=align, float32_devkit=float32_devkit
+    )
 
 
 def _pooled_ate(seqs: list[SequenceEvaluation], align: str) -> float:
@@ -126,8 +128,9 @@ def _per_length(kitti: KittiMetric | None, rpe: dict[float, list[RpeResult]]) ->
         parts = rpe.get(float(length), [])
         tr = np.concatenate([p.trans_m for p in parts]) if parts else np.zeros(0)
         rd = np.concatenate([p.rot_deg for p in parts]) if parts else np.zeros(0)
+        nan = float("nan")
         row = dict(kitti.per_length[k]) if kitti is not None else {
-            "length_m": float(length), "segments": int(tr.size), "t_err_pct": float("nan"), "r_err_deg_per_100m": float("nan")}
+            "length_m": float(length), "segments": int(tr.size), "t_err_pct": nan, "r_err_deg_per_100m": nan}
         row["rpe_m_mean"] = float(np.mean(tr)) if tr.size else float("nan")
         row["rpe_deg_mean"] = float(np.mean(rd)) if rd.size else float("nan")
         rows.append(row)

@@ -140,4 +140,9 @@ def pair_metrics(T_gt: ArrayLike, T_est: ArrayLike) -> dict[str, Array]:
     G, E = _stack(T_gt), _stack(T_est)
     rte = rte_m(G, E)
     rre = rre_euler_sum_deg(G, E)
-    return {"rte_m": rte, "rre_deg": rre, "rre_geodesic_deg": rre_geodesic_deg(G, E), "success": registration_success(rte, rre)}
+    return {
+        "rte_m": rte,
+        "rre_deg": rre,
+        "rre_geodesic_deg": rre_geodesic_deg(G, E),
+        "success": registration_success(rte, rre),
+    }

@@ -46,7 +46,9 @@ def terminal_table(summaries: dict[str, dict[str, Any]]) -> str:
     """Fixed-width text table of the methods' headline numbers."""
     header, rows = summary_rows(summaries)
     widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
-    line = lambda cells: "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths)))  # noqa: E731
+    def line(cells: list[str]) -> str:
+        return "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+
     out = [line(header), line(["-" * w for w in widths])] + [line(r) for r in rows]
     return "\n".join(out)
 
@@ -71,7 +73,10 @@ def markdown_report(summaries: dict[str, dict[str, Any]], title: str = "Trajecto
         md += ["", f"## {name}", ""]
         if s.get("note"):
             md += [f"> {s['note']}", ""]
-        md += ["| length [m] | segments | t_err [%] | r_err [deg/100m] | RPE [m] | RPE [deg] |", "|---|---|---|---|---|---|"]
+        md += [
+            "| length [m] | segments | t_err [%] | r_err [deg/100m] | RPE [m] | RPE [deg] |",
+            "|---|---|---|---|---|---|",
+        ]
         for r in s["per_length"]:
             md.append(
                 f"| {r['length_m']:.0f} | {r['segments']} | {_f(r['t_err_pct'])} | {_f(r['r_err_deg_per_100m'])} "

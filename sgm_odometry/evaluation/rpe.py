@@ -42,7 +42,7 @@ class RpeResult:
         return int(self.first.shape[0])
 
     def stats(self) -> dict[str, float]:
-        """``pairs``, ``trans_m_mean``, ``trans_m_rmse``, ``trans_m_max``, ``rot_deg_mean``, ``rot_deg_rmse``, ``rot_deg_max``."""
+        """``pairs``, ``trans_m_mean``/``_rmse``/``_max`` [m] and ``rot_deg_mean``/``_rmse``/``_max`` [deg]."""
         if len(self) == 0:
             nan = float("nan")
             return {"pairs": 0, "trans_m_mean": nan, "trans_m_rmse": nan, "trans_m_max": nan,
@@ -58,7 +58,9 @@ class RpeResult:
         }
 
 
-def _pair_errors(G: NDArray[np.float64], E: NDArray[np.float64], i: NDArray[np.int64], j: NDArray[np.int64]) -> RpeResult:
+def _pair_errors(
+    G: NDArray[np.float64], E: NDArray[np.float64], i: NDArray[np.int64], j: NDArray[np.int64]
+) -> RpeResult:
     dG = np.linalg.inv(G[i]) @ G[j]
     dE = np.linalg.inv(E[i]) @ E[j]
     err = np.linalg.inv(dG) @ dE

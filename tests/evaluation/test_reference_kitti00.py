@@ -33,6 +33,8 @@ RAD_PER_M_TO_DEG_PER_100M = 18000.0 / math.pi
 
 # devkit (float arithmetic, as shipped): t_err fraction, r_err rad/m, number of segments
 DEVKIT = {"ORB": (0.0069973371, 4.421829e-05, 3283), "SPTAM": (0.0148696555, 9.73420028e-05, 3283)}
+# devkit with two "sequences" (00 + ORB, 00 + S-PTAM) in one run: pooled over all 6566 segments
+DEVKIT_POOLED = (0.01093351, 7.07801373e-05, 6566)
 # evo_ape rmse [m]: -a (SE(3)), -as (Sim(3)), no alignment
 EVO_APE = {
     "ORB": {"se3": 1.303449714565045, "sim3": 0.937709073611404, "none": 7.790288882656827},
@@ -89,3 +91,25 @@ def test_cli_json_on_kitti00(gt_poses: np.ndarray, tmp_path: Path, capsys) -> No
     assert orb["rpe_1f_m_mean"] == pytest.approx(EVO_RPE["ORB"][0], rel=1e-4)
     assert len(orb["per_length"]) == 8
     assert "KITTI_00_SPTAM.txt" in capsys.readouterr().out
+
+
+@pytest.mark.real
+def test_pooled_over_sequences_matches_devkit(gt_poses: np.ndarray, tmp_path: Path) -> None:
+    gt_dir, est_dir = tmp_path / "poses", tmp_path / "mix"
+    gt_dir.mkdir()
+    est_dir.mkdir()
+    for seq, method in (("00", "ORB"), ("01", "SPTAM")):
+        (gt_dir / f"{seq}.txt").symlink_to(GT)
+        (est_dir / f"{seq}.txt").symlink_to(EST[method])
+    out = tmp_path / "pooled.json"
+    assert main(["eval", "--gt-dir", str(gt_dir), "--est-dir", str(est_dir), "--json", str(out)]) == 0
+    d = json.loads(out.read_text())["mix"]
+    t_ref, r_ref, n_ref = DEVKIT_POOLED
+    assert d["segments"] == n_ref
+    assert d["t_err_pct"] / 100.0 == pytest.approx(t_ref, rel=2e-4)
+    assert d["r_err_deg_per_100m"] / RAD_PER_M_TO_DEG_PER_100M == pytest.approx(r_ref, rel=2e-4)
+    # a mean of the two per-sequence means would also be right here (equal segment counts): check the pooling
+    # weights with the per-sequence entries instead
+    s = d["sequences"]
+    assert s["00"]["t_err_pct"] == pytest.approx(DEVKIT["ORB"][0] * 100, rel=2e-4)
+    assert s["01"]["t_err_pct"] == pytest.approx(DEVKIT["SPTAM"][0] * 100, rel=2e-4)
