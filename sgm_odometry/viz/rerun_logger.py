@@ -292,9 +292,12 @@ class RerunLogger:
         semantic_raw: NDArray[np.integer] | None = None,
         timestamp_s: float | None = None,
     ) -> None:
-        xyz = _check_xyz("points_xyz", points_xyz)
-        if semantic_raw is not None and np.shape(semantic_raw) != (xyz.shape[0],):
-            raise ValueError(f"semantic_raw must be ({xyz.shape[0]},), got shape {np.shape(semantic_raw)}")
+        xyz_all = np.asarray(points_xyz)
+        if xyz_all.ndim != 2 or xyz_all.shape[1] < 3:
+            raise ValueError(f"points_xyz must be (N, 3), got shape {xyz_all.shape}")
+        n = xyz_all.shape[0]
+        if semantic_raw is not None and np.shape(semantic_raw) != (n,):
+            raise ValueError(f"semantic_raw must be ({n},), got shape {np.shape(semantic_raw)}")
         self.log_odometry_pose(frame_index, T_world_lidar, timestamp_s)
         rec = self._rec
         if rec is None:
@@ -305,8 +308,8 @@ class RerunLogger:
         if not take:
             rec.log(SCAN, rr.Clear(recursive=False))
             return
-        sel = stride_indices(xyz.shape[0], cfg.max_points_per_scan)
-        pts = xyz[sel]
+        sel = stride_indices(n, cfg.max_points_per_scan)
+        pts = _check_xyz("points_xyz", xyz_all[sel])
         radii = rr.Radius.ui_points(cfg.point_radius_ui)
         if semantic_raw is not None:
             assert self._train_lut is not None
