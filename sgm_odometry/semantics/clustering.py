@@ -161,14 +161,15 @@ def cluster_points(
     n = int(np.asarray(xyz).shape[0])
     if n == 0:
         return np.zeros(0, dtype=np.int64)
-    if method == "radius":
-        labels, valid = radius_components(xyz, class_idx, tolerance_m)
-    elif method == "voxel":
-        keys, valid = voxel_keys(xyz, class_idx, tolerance_m)
-        uniq, inv = unique_inverse_runs(keys)
-        labels = voxel_components(uniq)[inv]
-    else:
+    if method not in ("radius", "voxel"):
         raise ValueError(f"unknown clustering method {method!r}; use 'radius' or 'voxel'")
+    with np.errstate(over="ignore", invalid="ignore"):  # huge/NaN coordinates are flagged invalid
+        if method == "radius":
+            labels, valid = radius_components(xyz, class_idx, tolerance_m)
+        else:
+            keys, valid = voxel_keys(xyz, class_idx, tolerance_m)
+            uniq, inv = unique_inverse_runs(keys)
+            labels = voxel_components(uniq)[inv]
     if not valid.all():
         labels[~valid] = -1
     return labels

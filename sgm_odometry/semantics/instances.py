@@ -79,8 +79,9 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
     pts4 = scan.points
     cls_all = raw_to_class_lut(names)[scan.semantic_raw]
     x, y, z = pts4[:, 0], pts4[:, 1], pts4[:, 2]
-    r2 = x * x + y * y + z * z  # NaN/inf rows compare False below and are left out
-    keep = (cls_all >= 0) & (r2 <= np.float32(config.max_range_m) ** 2)
+    with np.errstate(over="ignore", invalid="ignore"):  # huge/NaN/inf rows compare False below: left out
+        r2 = x * x + y * y + z * z
+        keep = (cls_all >= 0) & (r2 <= np.float32(config.max_range_m) ** 2)
     kept_idx = np.flatnonzero(keep)
     if kept_idx.size == 0:
         return empty

@@ -1,0 +1,196 @@
+"""``sgm-odometry bench instances``: semantic instance extraction on every labelled frame of a sequence.
+
+Reports extraction and graph time (median over frames x repeats, one process, single-threaded numpy/scipy),
+instances per scan, per-class counts, repeatability on consecutive frames (share of instances with at least
+``--min-points`` points that have a GT counterpart within beta in the next frame, GT poses from the dataset)
+and car purity against the SemanticKITTI instance ids; optionally a PNG top view of one scan::
+
+    sgm-odometry bench instances --data ROOT --sequence 07 [--config FILE] [--json PATH] [--png PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from sgm_odometry.cli.common import add_config_option, add_json_option, load_config_arg, write_json
+
+TARGETS = {"extract_ms_median": 30.0, "graph_ms_median": 2.0, "repeatability": 0.9, "car_purity": 0.9}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", type=Path, required=True, metavar="ROOT", help="KITTI-layout root (sequences/XX/...)")
+    p.add_argument("--sequence", required=True, metavar="XX", help="sequence name, e.g. 07")
+    add_config_option(p)
+    add_json_option(p)
+    p.add_argument("--png", type=Path, default=None, metavar="PATH", help="write a top view of one scan here")
+    p.add_argument("--png-frame", type=int, default=None, metavar="N", help="frame drawn in the PNG (default: first)")
+    p.add_argument("--repeats", type=int, default=5, metavar="R", help="timed extractions per frame (default 5)")
+    p.add_argument(
+        "--min-points", type=int, default=300, metavar="N", help="repeatability counts instances with >= N points"
+    )
+
+
+def _labelled_frames(ds: Any) -> tuple[list[int], list[int]]:
+    have, missing = [], []
+    for i in ds.frame_indices:
+        (have if (ds.labels_dir / f"{int(i):06d}.label").is_file() else missing).append(int(i))
+    return have, missing
+
+
+def _draw(path: Path, scan: Any, extraction: Any, graph: Any, title: str, max_range_m: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from matplotlib.collections import LineCollection
+
+    inst = extraction.instances
+    pi = extraction.point_instance
+    xyz = scan.xyz
+    fig, ax = plt.subplots(figsize=(10, 10), dpi=110)
+    rest = np.flatnonzero(pi < 0)[::4]
+    ax.scatter(xyz[rest, 0], xyz[rest, 1], s=0.2, c="0.8", linewidths=0, rasterized=True)
+    mem = np.flatnonzero(pi >= 0)
+    cmap = plt.get_cmap("tab20")
+    ax.scatter(xyz[mem, 0], xyz[mem, 1], s=0.4, c=cmap((pi[mem] * 7) % 20), linewidths=0, rasterized=True)
+    c = inst.centroids_m
+    if graph.edges.size:
+        ax.add_collection(LineCollection(c[graph.edges][:, :, :2], colors="k", linewidths=0.4, alpha=0.5))
+    ax.scatter(c[:, 0], c[:, 1], s=14, c="k", zorder=3)
+    for i in range(len(inst)):
+        ax.annotate(inst.class_names[inst.class_ids[i]], c[i, :2], fontsize=5, xytext=(2, 2), textcoords="offset points")
+    ax.add_patch(plt.Circle((0.0, 0.0), max_range_m, fill=False, ls="--", lw=0.6, color="0.5"))
+    ax.set_xlim(-max_range_m - 2, max_range_m + 2)
+    ax.set_ylim(-max_range_m - 2, max_range_m + 2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m] (LiDAR frame)")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from sgm_odometry.datasets.kitti import KittiDataset
+    from sgm_odometry.errors import DataError, SgmError
+    from sgm_odometry.semantics import (
+        build_graph,
+        class_purity,
+        extract_instances_with_assignment,
+        repeatability,
+    )
+    from sgm_odometry.semantics.instances import NO_LABELS_HINT
+
+    cfg = load_config_arg(args)
+    sem = cfg.semantics
+    if cfg.data.labels == "predicted":
+        raise SgmError("bench instances: data.labels 'predicted' is not supported here; use ground_truth or files")
+    labels_dir = cfg.data.labels_dir if cfg.data.labels == "files" else None
+    ds = KittiDataset(args.data, args.sequence, labels_dir=labels_dir)
+    frames, unlabelled = _labelled_frames(ds)
+    if not frames:
+        raise DataError(f"{ds.labels_dir}: no NNNNNN.label files for the scans of sequence {args.sequence}; {NO_LABELS_HINT}")
+    repeats = max(1, int(args.repeats))
+
+    extract_ms: list[float] = []
+    extract_cpu_ms: list[float] = []
+    graph_ms: list[float] = []
+    results: dict[int, Any] = {}
+    scans: dict[int, Any] = {}
+    per_frame: list[dict[str, Any]] = []
+    names = tuple(sem.classes)
+    counts = np.zeros(len(names), dtype=np.int64)
+    pur_major = pur_total = pur_n = 0
+    for f in frames:
+        scan = ds.scan(f)
+        extraction = extract_instances_with_assignment(scan, sem)  # warm-up, not timed
+        for _ in range(repeats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            extraction = extract_instances_with_assignment(scan, sem)
+            extract_ms.append(1e3 * (time.perf_counter() - t0))
+            extract_cpu_ms.append(1e3 * (time.process_time() - c0))
+        inst = extraction.instances
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            graph = build_graph(inst, sem.graph_knn)
+            graph_ms.append(1e3 * (time.perf_counter() - t0))
+        counts += np.bincount(inst.class_ids, minlength=len(names))
+        row: dict[str, Any] = {"frame": f, "points": len(scan), "instances": len(inst)}
+        if scan.instance_id is not None:
+            p = class_purity(inst, extraction.point_instance, scan.instance_id, "car")
+            pur_major, pur_total, pur_n = pur_major + p.points_majority, pur_total + p.points_total, pur_n + p.n_instances
+            row["car_instances"] = p.n_instances
+            row["car_purity"] = p.purity
+        per_frame.append(row)
+        results[f] = (extraction, graph)
+        scans[f] = scan if args.png is not None and (args.png_frame in (None, f)) else None
+
+    poses = ds.gt_poses_lidar()
+    pairs: list[dict[str, Any]] = []
+    found = eligible = 0
+    for a, b in zip(frames[:-1], frames[1:]):
+        if b != a + 1 or poses is None or b >= poses.shape[0]:
+            continue
+        T_a_b = np.linalg.inv(poses[a]) @ poses[b]
+        fa, el = repeatability(results[a][0].instances, results[b][0].instances, T_a_b, sem.gt_match_radius_m, args.min_points)
+        found, eligible = found + fa, eligible + el
+        pairs.append({"a": a, "b": b, "found": fa, "eligible": el, "repeatability": fa / el if el else None})
+
+    n_scans = len(frames)
+    payload: dict[str, Any] = {
+        "data": str(args.data),
+        "sequence": args.sequence,
+        "frames": frames,
+        "frames_without_labels": unlabelled,
+        "cluster_method": sem.cluster_method,
+        "extract_ms_median": float(np.median(extract_ms)),
+        "extract_cpu_ms_median": float(np.median(extract_cpu_ms)),
+        "graph_ms_median": float(np.median(graph_ms)),
+        "instances_per_scan_mean": float(sum(r["instances"] for r in per_frame) / n_scans),
+        "repeatability": found / eligible if eligible else None,
+        "repeatability_min_points": int(args.min_points),
+        "repeatability_pairs": pairs,
+        "car_purity": pur_major / pur_total if pur_total else None,
+        "car_instances": pur_n,
+        "class_counts": {n: {"total": int(c), "per_scan_mean": float(c) / n_scans} for n, c in zip(names, counts)},
+        "per_frame": per_frame,
+        "targets": TARGETS,
+    }
+
+    print(f"bench instances: {args.data} sequence {args.sequence}: {n_scans} labelled frames"
+          + (f" ({len(unlabelled)} without labels skipped)" if unlabelled else ""))
+    print(f"{'class':<15}{'total':>7}{'per scan':>10}")
+    for n, c in zip(names, counts):
+        print(f"{n:<15}{int(c):>7}{c / n_scans:>10.1f}")
+
+    def fmt(v: Any, spec: str) -> str:
+        return "n/a" if v is None else format(v, spec)
+
+    rep_txt = fmt(payload["repeatability"], ".3f") + (f" ({found}/{eligible} over {len(pairs)} pairs)" if pairs else " (no consecutive frames with GT)")
+    print(f"extract_ms_median       {payload['extract_ms_median']:.2f}   (target <= {TARGETS['extract_ms_median']:.0f}; "
+          f"CPU time {payload['extract_cpu_ms_median']:.2f} ms: wall time includes waiting on a busy machine)")
+    print(f"graph_ms_median         {payload['graph_ms_median']:.3f}  (target <= {TARGETS['graph_ms_median']:.0f})")
+    print(f"instances_per_scan_mean {payload['instances_per_scan_mean']:.1f}")
+    print(f"repeatability           {rep_txt}  (target >= {TARGETS['repeatability']})")
+    print(f"car_purity              {fmt(payload['car_purity'], '.3f')} ({pur_n} car instances)  (target >= {TARGETS['car_purity']})")
+
+    if args.png is not None:
+        f = args.png_frame if args.png_frame is not None else frames[0]
+        if f not in results:
+            raise DataError(f"--png-frame {f}: not a labelled frame of sequence {args.sequence} (have {frames})")
+        extraction, graph = results[f]
+        _draw(args.png, scans[f], extraction, graph, f"sequence {args.sequence} frame {f:06d}: {len(extraction.instances)} instances, "
+              f"kNN graph k={sem.graph_knn} (dashed: max_range_m)", sem.max_range_m)
+        payload["png"] = str(args.png)
+        print(f"wrote {args.png}")
+    write_json(args.json, payload)
+    return 0
