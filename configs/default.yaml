@@ -147,35 +147,37 @@ loop_closure:
     min_local_similarity: 0.5
     proposal_max_extent_m: 20.0
   verify:
-    coarse:
-      ransac_hypotheses: 5000
-      ransac_inlier_threshold_m: 1.0
-      min_triangle_area_m2: 0.5
-      min_spread_m: 0.2
-      min_inliers: 5
-      min_inlier_ratio: 0.05
-      require_same_class: true
-      refit_iterations: 3
-      seed: 0
-    fine:
-      voxel_sizes_m:
-      - 1.0
-      - 0.5
-      max_correspondence_factor: 2.0
-      tukey_factor: 1.0
-      max_iterations: 40
-      normal_radius_factor: 2.5
-      normal_max_nn: 30
-      min_range_m: 2.5
-      max_range_m: 100.0
-      overlap_distance_m: 0.75
-      structure_max_abs_normal_z: 0.7
-    min_coarse_inliers: 5
-    min_fitness: 0.5
-    min_structure_overlap: 0.35
-    max_rmse_m: 0.35
-    max_icp_translation_m: 2.0
-    max_icp_rotation_deg: 5.0
+    registration:
+      coarse:
+        ransac_hypotheses: 5000
+        ransac_inlier_threshold_m: 1.0
+        min_triangle_area_m2: 0.5
+        min_spread_m: 0.2
+        min_inliers: 5
+        min_inlier_ratio: 0.05
+        require_same_class: true
+        refit_iterations: 3
+        seed: 0
+      fine:
+        voxel_sizes_m:
+        - 1.0
+        - 0.5
+        max_correspondence_factor: 2.0
+        tukey_factor: 1.0
+        max_iterations: 40
+        normal_radius_factor: 2.5
+        normal_max_nn: 30
+        min_range_m: 2.5
+        max_range_m: 100.0
+        overlap_distance_m: 0.75
+        structure_max_abs_normal_z: 0.7
+      min_fitness: 0.5
+      min_structure_overlap: 0.35
+      max_rmse_m: 0.35
+      min_translation_constraint: 0.02
+      max_coarse_fine_translation_m: 2.0
+      max_coarse_fine_rotation_deg: 5.0
+      min_coarse_inliers: 5
     prepared_cache_size: 16
 viz:
   max_points_per_scan: 10000

@@ -196,29 +196,25 @@ class LoopDescriptorConfig(_Strict):
     )
 
 
-def _loop_coarse_default() -> CoarseRegistrationConfig:
-    return CoarseRegistrationConfig(ransac_hypotheses=5000, min_inliers=5, min_inlier_ratio=0.05)
-
-
-def _loop_fine_default() -> FineRegistrationConfig:
-    return FineRegistrationConfig(voxel_sizes_m=[1.0, 0.5], overlap_distance_m=0.75)
+def _loop_registration_default() -> RegistrationConfig:
+    return RegistrationConfig(
+        coarse=CoarseRegistrationConfig(ransac_hypotheses=5000, min_inliers=5, min_inlier_ratio=0.05),
+        fine=FineRegistrationConfig(voxel_sizes_m=[1.0, 0.5], overlap_distance_m=0.75),
+        min_fitness=0.5,
+        min_structure_overlap=0.35,
+        max_rmse_m=0.35,
+        min_coarse_inliers=5,
+    )
 
 
 class LoopVerifyConfig(_Strict):
     """Geometric verification of a loop candidate (loop_closure/verify.py): RANSAC on proposed instance
-    correspondences, ICP on the stored keyframe scans, accept thresholds (stricter than odometry: a false
-    loop is the worst error)."""
+    correspondences, ICP on the stored keyframe scans (0.5 m voxels, hence the coarser ICP stages and overlap
+    distance), and registration's accept verdict with loop thresholds (a false loop is the worst error)."""
 
-    coarse: CoarseRegistrationConfig = Field(default_factory=_loop_coarse_default)
-    fine: FineRegistrationConfig = Field(default_factory=_loop_fine_default)
-    min_coarse_inliers: int = Field(5, ge=3, description="accept: RANSAC inlier correspondences at least this")
-    min_fitness: float = Field(0.5, ge=0.0, le=1.0, description="accept: ICP fitness (query points overlapping) at least this")
-    min_structure_overlap: float = Field(
-        0.35, ge=0.0, le=1.0, description="accept: overlap of non-ground structure (min of both directions) at least this"
+    registration: RegistrationConfig = Field(
+        default_factory=_loop_registration_default, description="RANSAC, ICP and accept thresholds used for loops"
     )
-    max_rmse_m: float = Field(0.35, gt=0.0, description="accept: ICP inlier RMSE at most this")
-    max_icp_translation_m: float = Field(2.0, gt=0.0, description="accept: ICP moved the RANSAC estimate at most this")
-    max_icp_rotation_deg: float = Field(5.0, gt=0.0, description="accept: ICP rotated the RANSAC estimate at most this")
     prepared_cache_size: int = Field(16, ge=1, le=10000, description="keyframe clouds kept prepared for ICP (LRU)")
 
 

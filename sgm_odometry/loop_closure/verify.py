@@ -9,8 +9,9 @@ odometry prior, so drifted and reverse-direction revisits work):
 2. coarse: RANSAC + Kabsch on the matched centroids (``sgm_odometry.registration.coarse.register_instances``);
 3. fine: coarse-to-fine point-to-plane ICP on the stored downsampled scans
    (``sgm_odometry.registration.fine.refine_icp``);
-4. verdict: RANSAC inliers, ICP fitness, structure overlap, inlier RMSE and how far ICP moved the RANSAC
-   estimate, each against a threshold of :class:`~sgm_odometry.config.LoopVerifyConfig`.
+4. verdict: ``sgm_odometry.registration.pipeline.verdict`` (RANSAC inliers, ICP fitness, structure
+   overlap, translation constraint, inlier RMSE, coarse/fine agreement) with the loop thresholds of
+   ``LoopVerifyConfig.registration``.
 
 Frames: query = source, candidate = target; ``T_candidate_query`` maps query LiDAR points into the
 candidate's LiDAR frame (the loop edge between the two keyframe poses).
@@ -30,6 +31,7 @@ from sgm_odometry.loop_closure.descriptor import DescriptorParams, propose_corre
 from sgm_odometry.loop_closure.keyframes import Keyframe
 from sgm_odometry.registration.coarse import register_instances
 from sgm_odometry.registration.fine import PreparedCloud, prepare_cloud, refine_icp
+from sgm_odometry.registration.pipeline import verdict
 from sgm_odometry.types import Matches
 
 log = logging.getLogger(__name__)
@@ -45,8 +47,10 @@ class VerificationResult:
         accepted: True when the pair is accepted as a loop.
         T_candidate_query: (4, 4) float64 estimate mapping query LiDAR points into the candidate LiDAR frame,
             or None when no transform was estimated (rejected before registration).
-        score: confidence in [0, 1] (ICP fitness for geometric verification; 0 when not registered).
-        reason: ``accepted`` or the first failed check with its numbers (e.g. ``low_fitness: 0.31 < 0.5``).
+        score: confidence in [0, 1] (geometric verification: ``min(fitness, structure_overlap)`` of ICP; 0 when
+            ICP did not run).
+        reason: ``accepted``, ``coarse_failed: <registration reason>``, or the failed checks with their numbers
+            (e.g. ``fitness 0.310 < 0.5; structure_overlap 0.120 < 0.35``).
         n_matches: correspondences that supported the transform (RANSAC inliers; 0 when none).
         details: named numbers of the checks (``n_proposals``, ``coarse_inliers``, ``fitness``, ...).
     """
@@ -77,12 +81,12 @@ class GeometricVerifier:
 
     def _prepared(self, kf: Keyframe) -> PreparedCloud:
         if kf.keyframe_id < 0:
-            return prepare_cloud(kf.scan_xyz_m, self.config.fine)
+            return prepare_cloud(kf.scan_xyz_m, self.config.registration.fine)
         hit = self._cache.get(kf.keyframe_id)
         if hit is not None:
             self._cache.move_to_end(kf.keyframe_id)
             return hit
-        pc = prepare_cloud(kf.scan_xyz_m, self.config.fine)
+        pc = prepare_cloud(kf.scan_xyz_m, self.config.registration.fine)
         self._cache[kf.keyframe_id] = pc
         while len(self._cache) > self.config.prepared_cache_size:
             self._cache.popitem(last=False)
@@ -99,51 +103,34 @@ class GeometricVerifier:
 
     def verify_matches(self, query: Keyframe, candidate: Keyframe, matches: Matches) -> VerificationResult:
         """Verify with given correspondences (``pairs[:, 0]`` query instances, ``pairs[:, 1]`` candidate ones)."""
-        cfg = self.config
+        reg = self.config.registration
         details: dict[str, float] = {"n_proposals": float(len(matches))}
-        coarse = register_instances(query.instances, candidate.instances, matches, cfg.coarse)
+        coarse = register_instances(query.instances, candidate.instances, matches, reg.coarse)
         details["coarse_inliers"] = float(coarse.n_inliers)
         details["coarse_rmse_m"] = float(coarse.rmse_m)
         if not coarse.success:
             return VerificationResult(False, None, 0.0, f"coarse_failed: {coarse.reason}", 0, details)
-        if coarse.n_inliers < cfg.min_coarse_inliers:
+        if coarse.n_inliers < reg.min_coarse_inliers:  # cheap early exit; verdict() checks it again
             return VerificationResult(
                 False,
                 coarse.T_target_source,
                 0.0,
-                f"few_coarse_inliers: {coarse.n_inliers} < {cfg.min_coarse_inliers}",
+                f"coarse inliers {coarse.n_inliers} < {reg.min_coarse_inliers}",
                 coarse.n_inliers,
                 details,
             )
-        fine = refine_icp(self._prepared(query), self._prepared(candidate), coarse.T_target_source, cfg.fine)
+        fine = refine_icp(self._prepared(query), self._prepared(candidate), coarse.T_target_source, reg.fine)
         details.update(
             fitness=fine.fitness,
             overlap_target=fine.overlap_target,
             structure_overlap=fine.structure_overlap,
+            translation_constraint=fine.translation_constraint,
             inlier_rmse_m=fine.inlier_rmse_m,
             icp_delta_translation_m=fine.delta_translation_m,
             icp_delta_rotation_deg=fine.delta_rotation_deg,
         )
-        T = fine.T_target_source
-        n = coarse.n_inliers
-        checks = [
-            (not fine.ok, f"icp_failed: {fine.reason}"),
-            (fine.fitness < cfg.min_fitness, f"low_fitness: {fine.fitness:.3f} < {cfg.min_fitness}"),
-            (
-                fine.structure_overlap < cfg.min_structure_overlap,
-                f"low_structure_overlap: {fine.structure_overlap:.3f} < {cfg.min_structure_overlap}",
-            ),
-            (fine.inlier_rmse_m > cfg.max_rmse_m, f"high_rmse: {fine.inlier_rmse_m:.3f} m > {cfg.max_rmse_m}"),
-            (
-                fine.delta_translation_m > cfg.max_icp_translation_m,
-                f"icp_moved: {fine.delta_translation_m:.2f} m > {cfg.max_icp_translation_m}",
-            ),
-            (
-                fine.delta_rotation_deg > cfg.max_icp_rotation_deg,
-                f"icp_rotated: {fine.delta_rotation_deg:.2f} deg > {cfg.max_icp_rotation_deg}",
-            ),
-        ]
-        for failed, why in checks:
-            if failed:
-                return VerificationResult(False, T, float(fine.fitness), why, n, details)
-        return VerificationResult(True, T, float(fine.fitness), "accepted", n, details)
+        accepted, quality, reason = verdict(fine, coarse, reg)
+        T = fine.T_target_source if fine.ok else coarse.T_target_source
+        return VerificationResult(
+            bool(accepted), T, float(quality), "accepted" if accepted else str(reason), coarse.n_inliers, details
+        )

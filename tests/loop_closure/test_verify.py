@@ -47,8 +47,9 @@ def test_verifier_recovers_a_reverse_revisit_from_scratch(revisit) -> None:
     assert res.accepted, res.reason
     t_err, r_err = _err(res.T_candidate_query, T_gt)
     assert t_err < 0.2 and r_err < 1.0, (t_err, r_err)
-    assert res.n_matches >= CFG.verify.min_coarse_inliers and res.score >= CFG.verify.min_fitness
-    assert res.details["structure_overlap"] >= CFG.verify.min_structure_overlap
+    reg = CFG.verify.registration
+    assert res.n_matches >= reg.min_coarse_inliers and res.details["fitness"] >= reg.min_fitness
+    assert res.details["structure_overlap"] >= reg.min_structure_overlap
 
 
 def test_verifier_rejects_a_pair_without_overlap(revisit) -> None:
@@ -57,7 +58,7 @@ def test_verifier_rejects_a_pair_without_overlap(revisit) -> None:
     v = GeometricVerifier(CFG.verify, CFG.descriptor)
     res = v(query, other)
     assert not res.accepted and res.reason != "accepted"
-    assert res.reason.startswith("coarse_failed") or res.reason.startswith("few_coarse_inliers")
+    assert res.reason.startswith("coarse_failed") or res.reason.startswith("coarse inliers")
 
 
 def test_icp_overlap_rejects_when_instances_agree_but_scans_do_not(revisit) -> None:
@@ -65,9 +66,9 @@ def test_icp_overlap_rejects_when_instances_agree_but_scans_do_not(revisit) -> N
     # the candidate's instances agree with the query (RANSAC succeeds) but its stored scan is another place's
     fake = replace(cand, scan_xyz_m=db[1].scan_xyz_m, keyframe_id=-1)
     res = GeometricVerifier(CFG.verify, CFG.descriptor)(query, fake)
-    assert res.details["coarse_inliers"] >= CFG.verify.min_coarse_inliers
+    assert res.details["coarse_inliers"] >= CFG.verify.registration.min_coarse_inliers
     assert not res.accepted
-    assert res.reason.split(":")[0] in {"low_fitness", "low_structure_overlap", "high_rmse", "icp_moved", "icp_rotated"}
+    assert any(k in res.reason for k in ("fitness", "structure_overlap", "rmse", "icp moved", "icp rotated")), res.reason
 
 
 def test_detector_with_default_verifier_closes_the_reverse_loop(revisit) -> None:
