@@ -89,6 +89,18 @@ class FineResult:
     reason: str | None = None
 
 
+def _nearest_rigid(T: Array) -> Array:
+    """(4, 4) with its rotation block projected onto SO(3) (SVD). KITTI GT LiDAR poses, built through the
+    7-digit ``Tr`` of calib.txt, are orthonormal only to ~1e-7, which would otherwise leak into the result."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    if np.linalg.det(U @ Vt) < 0:
+        U[:, -1] *= -1
+    out = np.array(T, dtype=np.float64, copy=True)
+    out[:3, :3] = U @ Vt
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
+
+
 def prepare_cloud(points: NDArray[np.floating], config: FineRegistrationConfig | None = None) -> PreparedCloud:
     """Crop by range, voxelise at each stage size and estimate normals.
 
@@ -182,7 +194,13 @@ def refine_icp(
     cfg = config or FineRegistrationConfig()
     src = source if isinstance(source, PreparedCloud) else prepare_cloud(source, cfg)
     tgt = target if isinstance(target, PreparedCloud) else prepare_cloud(target, cfg)
-    T0 = np.eye(4) if T_target_source_init is None else np.asarray(T_target_source_init, dtype=np.float64)
+    T_init = np.eye(4) if T_target_source_init is None else np.asarray(T_target_source_init, dtype=np.float64)
+    if T_init.shape != (4, 4) or not np.isfinite(T_init).all():
+        return FineResult(
+            np.eye(4), 0.0, float("inf"), 0.0, 0.0, 0.0, 0.0, 0.0, float("inf"), 0.0, 0.0, len(src), len(tgt),
+            ok=False, reason=f"bad_init: initial transform must be a finite (4, 4) matrix, got shape {T_init.shape}",
+        )
+    T0 = _nearest_rigid(T_init)
     if src.voxel_sizes_m != tgt.voxel_sizes_m:
         raise ValueError("source and target were prepared with different voxel_sizes_m")
     T = T0.copy()

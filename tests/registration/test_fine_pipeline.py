@@ -107,8 +107,8 @@ def test_register_pair_with_instances_accepts_overlapping_pair(scene):
 
 
 def test_no_overlap_pair_is_not_accepted(scene, other_scene):
-    tgt = observe(scene[0], P_TARGET, 40.0, 0.01, seed=1)
-    src = observe(other_scene[0], P_TARGET, 40.0, 0.01, seed=3)
+    tgt = prepare_cloud(observe(scene[0], P_TARGET, 40.0, 0.01, seed=1))
+    src = prepare_cloud(observe(other_scene[0], P_TARGET, 40.0, 0.01, seed=3))
     # from a prior (identity and a few yaws): ICP converges somewhere, the verdict must say no
     for yaw in (0.0, 90.0, 180.0):
         res = register_pair(src, tgt, T_target_source_init=se3(yaw_deg=yaw))
@@ -135,3 +135,29 @@ def test_register_pair_without_any_estimate_is_a_reported_failure(scene):
     res = register_pair(tgt, tgt, source_instances=two, target_instances=two,
                         matches=_matches([[0, 0], [1, 1]], [1.0, 1.0]), config=RegistrationConfig())
     assert not res.accepted and res.reason.startswith("too_few_matches")
+
+
+def test_corridor_is_rejected_as_degenerate():
+    # ground + two long walls only: translation along the corridor is unconstrained, ICP can slide
+    rng = np.random.default_rng(0)
+    g = np.column_stack([rng.uniform(-60, 60, 30000), rng.uniform(-10, 10, 30000), np.zeros(30000)])
+    w = np.column_stack([rng.uniform(-60, 60, 12000), np.repeat([-10.0, 10.0], 6000), rng.uniform(0, 8, 12000)])
+    pts = np.vstack([g, w])
+    tgt = observe(pts, P_TARGET, 40.0, 0.01, seed=1)
+    src = observe(pts, P_TARGET @ se3(t=(1.5, 0.0, 0.0)), 40.0, 0.01, seed=2)
+    res = register_pair(src, tgt, T_target_source_init=np.eye(4))
+    assert res.fine.fitness > 0.9  # it looks perfect by overlap alone
+    assert res.fine.translation_constraint < 0.01
+    assert not res.accepted and "translation_constraint" in res.reason
+
+
+def test_icp_rejects_nonfinite_init_and_orthonormalises_init(scene):
+    tgt = prepare_cloud(observe(scene[0], P_TARGET, 40.0, 0.01, seed=1))
+    bad = np.full((4, 4), np.nan)
+    res = refine_icp(tgt, tgt, bad)
+    assert not res.ok and res.reason.startswith("bad_init")
+    T = se3(yaw_deg=1.0)
+    T[:3, :3] *= 1.0 + 1e-6  # slightly off SO(3), like KITTI GT LiDAR poses
+    res = refine_icp(tgt, tgt, T)
+    R = res.T_target_source[:3, :3]
+    assert np.abs(R.T @ R - np.eye(3)).max() < 1e-12

@@ -72,8 +72,10 @@ def test_real_pair_without_overlap_is_rejected():
     other = REAL / "patchworkpp" / "data" / "000000.bin"  # seq 00: another town
     if not other.is_file():
         pytest.skip(f"{other} not found")
-    a = read_bin(SEQ07 / "000000.bin")
-    b = read_bin(other)
+    from sgm_odometry.registration.fine import prepare_cloud
+
+    a = prepare_cloud(read_bin(SEQ07 / "000000.bin"))
+    b = prepare_cloud(read_bin(other))
     for yaw in (0.0, 90.0, 180.0):
         res = register_pair(a, b, T_target_source_init=se3(yaw_deg=yaw))
         assert not res.accepted, (yaw, res.fine)
