@@ -92,3 +92,49 @@ def test_real_loop_pair_is_accepted_near_gt():
     assert res.accepted, res.reason
     rte_cm, rre_deg = _err(res.T_target_source, gt)
     assert rte_cm < 40 and rre_deg < 1.0  # KITTI GT is ~0.26 m off in height for this pair
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 180.0])
+def test_real_loop_pair_from_instances_with_outliers(yaw_deg):
+    """Seq 00 000052/004501 with GT labels: instance centroids, GT correspondences + 40 % wrong matches.
+    The source scan is also turned by 180 deg (a reverse-direction revisit), where ICP alone fails."""
+    from sgm_odometry.config import Config
+    from sgm_odometry.io import decode_labels, read_label
+    from sgm_odometry.registration.pipeline import register_pair
+    from sgm_odometry.semantics import extract_instances, gt_correspondences
+    from sgm_odometry.types import Matches, Scan
+
+    if not (LOOP / "004501.label").is_file() or not (KITTI / "poses" / "00.txt").is_file():
+        pytest.skip(f"loop pair with labels not found under {LOOP}")
+
+    def scan(i, T=None):
+        pts = read_bin(LOOP / f"{i:06d}.bin")
+        if T is not None:
+            pts[:, :3] = (pts[:, :3].astype(np.float64) @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+        sem, ins = decode_labels(read_label(LOOP / f"{i:06d}.label"))
+        return Scan(i, pts, sem, ins)
+
+    R_yaw = se3(yaw_deg=yaw_deg)
+    P = _lidar_gt("00", [52, 4501])
+    gt = se3_inverse(P[0]) @ P[1] @ se3_inverse(R_yaw)  # T_52_src, src = 4501 turned by yaw
+    tgt, src = scan(52), scan(4501, R_yaw)
+    cfg = Config()
+    inst_t, inst_s = extract_instances(tgt, cfg.semantics), extract_instances(src, cfg.semantics)
+    m = gt_correspondences(inst_s, inst_t, se3_inverse(gt), 1.0)
+    assert len(m) >= 10
+    rng = np.random.default_rng(0)
+    n_out = int(round(len(m) * 0.4 / 0.6))
+    wrong = np.column_stack([rng.integers(0, len(inst_s), n_out), rng.integers(0, len(inst_t), n_out)])
+    matches = Matches(np.vstack([m.pairs, wrong]), np.concatenate([np.ones(len(m)), np.full(n_out, 0.8)]),
+                      m.unmatched_x, m.unmatched_y)
+    res = register_pair(src.points, tgt.points, source_instances=inst_s, target_instances=inst_t, matches=matches)
+    assert res.coarse.success and res.method == "instances+icp"
+    c_cm, c_deg = _err(res.coarse.T_target_source, gt)
+    assert c_cm < 200 and c_deg < 5  # instance step alone: within 2 m / 5 deg of GT
+    ref = register_pair(src.points, tgt.points, T_target_source_init=gt)  # ICP from GT (GT is ~0.26 m off)
+    f_cm, f_deg = _err(res.T_target_source, ref.T_target_source)
+    assert f_cm < 5 and f_deg < 0.1
+    assert res.accepted, res.reason
+    plain = register_pair(src.points, tgt.points, T_target_source_init=np.eye(4))
+    if yaw_deg == 180.0:
+        assert not plain.accepted and _err(plain.T_target_source, gt)[0] > 100
