@@ -10,6 +10,7 @@ from sgm_odometry.datasets.base import Dataset
 # name -> "module:Class"; modules are imported only when the dataset is made.
 _REGISTRY: dict[str, str] = {
     "kitti": "sgm_odometry.datasets.kitti:KittiDataset",
+    "synthetic": "sgm_odometry.datasets.synthetic:SyntheticDataset",
 }
 
 

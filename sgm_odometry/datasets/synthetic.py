@@ -1,0 +1,74 @@
+"""In-memory simulated sequence: the same frames ``sgm-odometry simulate`` writes, without the disk.
+
+Scans are ray-cast on demand (deterministic per seed and frame index, any access order); nothing but the
+simulator's bounded tile/scene caches is kept between calls.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sgm_odometry.io.calib import Calib
+from sgm_odometry.types import Scan
+
+
+class SyntheticDataset:
+    """A simulated KITTI-like sequence implementing the Dataset protocol.
+
+    Args:
+        route: built-in route name (``demo``, ``test``); ignored when ``poses_file`` is given.
+        poses_file: a KITTI pose file (camera frame) to drive instead.
+        frames: number of frames (first N of the route); None = the whole route.
+        seed: world/noise seed.
+        sequence: sequence name reported (default ``"00"``).
+        config: a ``SimulationConfig`` (or None for defaults).
+    """
+
+    def __init__(self, route: str | None = "test", poses_file: Path | str | None = None, frames: int | None = None,
+                 seed: int = 0, sequence: str = "00", config=None) -> None:  # type: ignore[no-untyped-def]
+        from sgm_odometry.simulation import LidarSimulator, SimSettings, make_route
+
+        r = make_route(None if poses_file is not None else route, poses_file, frames=frames, seed=seed)
+        self.sequence = str(sequence)
+        self.simulator = LidarSimulator(r, seed=seed, settings=SimSettings.from_config(config))
+        self._indices = np.arange(len(r), dtype=np.int64)
+
+    @property
+    def frame_indices(self) -> NDArray[np.int64]:
+        return self._indices
+
+    @property
+    def calib(self) -> Calib:
+        return self.simulator.route.calib
+
+    def scan(self, frame_index: int) -> Scan:
+        from sgm_odometry.errors import DataError
+
+        i = int(frame_index)
+        if not 0 <= i < len(self._indices):
+            raise DataError(f"synthetic sequence {self.sequence}: frame {i:06d} is not present ({len(self)} frames)")
+        f = self.simulator.simulate(i)
+        return Scan(frame_index=i, points=f.points, semantic_raw=f.semantic_raw, instance_id=f.instance_id,
+                    timestamp_s=float(i) * 0.1)
+
+    def gt_poses_lidar(self) -> NDArray[np.float64] | None:
+        """(N,4,4) ``T_world_lidar`` of every frame."""
+        return self.simulator.route.T_world_lidar.copy()
+
+    def gt_poses_camera(self) -> NDArray[np.float64]:
+        """(N,4,4) ``T_world_cam`` (what poses/XX.txt holds)."""
+        return self.simulator.route.camera_poses()
+
+    def timestamps_s(self) -> NDArray[np.float64] | None:
+        return self.simulator.route.timestamps_s
+
+    def __len__(self) -> int:
+        return int(self._indices.shape[0])
+
+    def __iter__(self) -> Iterator[Scan]:
+        for i in self._indices:
+            yield self.scan(int(i))

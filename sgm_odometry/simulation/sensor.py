@@ -1,0 +1,140 @@
+"""Velodyne HDL-64E model: beam table, ray directions, ego-vehicle mask, range noise, dropouts, intensity.
+
+Frames: rays are generated in the LiDAR frame (x forward, y left, z up, origin at the optical centre, 1.73 m
+above the road) and moved into the world frame with ``T_world_lidar``.
+
+The 64 beam elevations are the per-ring medians measured on real SemanticKITTI scans (seq 00 frames 0, 52,
+4501 and seq 07 frame 0): +2.71 deg to -23.69 deg, about 0.34 deg apart in the upper block and 0.50 deg in
+the lower one, with the alternating spacing of the real sensor. Scans are stored ring by ring (ring 0 = top),
+each ring in increasing azimuth from 0 deg (forward), wrapping at 180 deg, like the KITTI ``.bin`` files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+# per-ring median elevation [deg] measured on real KITTI HDL-64E scans, ring 0 = top
+HDL64E_ELEVATIONS_DEG: tuple[float, ...] = (
+    2.71, 2.35, 2.07, 1.63, 1.36, 0.95, 0.68, 0.32, -0.02, -0.43, -0.72, -1.06, -1.43, -1.76, -2.06, -2.41,
+    -2.70, -3.09, -3.35, -3.76, -4.05, -4.42, -4.74, -5.07, -5.45, -5.78, -6.09, -6.36, -6.74, -7.10, -7.34,
+    -7.72, -8.35, -8.86, -9.32, -9.71, -10.18, -10.79, -11.28, -11.71, -12.17, -12.59, -13.12, -13.64,
+    -14.21, -14.64, -15.14, -15.51, -16.13, -16.66, -17.22, -17.67, -18.17, -18.59, -19.03, -19.59, -20.09,
+    -20.73, -21.21, -21.62, -22.05, -22.69, -23.16, -23.69,
+)
+
+
+@dataclass(frozen=True)
+class HDL64E:
+    """Sensor parameters (units in the names).
+
+    Attributes:
+        elevations_deg: (64,) beam elevations, ring 0 first (top).
+        azimuth_step_deg: horizontal resolution (KITTI: 0.179 deg, 2011 columns).
+        mount_height_m: height of the optical centre above the road.
+        max_range_m: hard range limit.
+        range_noise_sigma_m: Gaussian range noise.
+        dropout_prob: probability that a return is lost at random (independent per ray).
+        detection_range_m: range at which a surface of reflectivity 0.3 hit head-on is detected with
+            probability 0.5 (detection falls with reflectivity * cos(incidence) / range^2).
+        beam_jitter_deg: per-ray elevation jitter (the real rings are not perfectly flat).
+        ego_mask: (sector_lo_deg, sector_hi_deg, max_elevation_deg) rows: rays inside the azimuth sector with
+            an elevation below the bound hit the ego vehicle and return nothing (measured on real scans:
+            the hood, the rear and a mast on the right side).
+    """
+
+    elevations_deg: tuple[float, ...] = HDL64E_ELEVATIONS_DEG
+    azimuth_step_deg: float = 0.179
+    mount_height_m: float = 1.73
+    max_range_m: float = 120.0
+    range_noise_sigma_m: float = 0.02
+    dropout_prob: float = 0.01
+    detection_range_m: float = 55.0
+    beam_jitter_deg: float = 0.02
+    ego_mask: tuple[tuple[float, float, float], ...] = field(
+        default_factory=lambda: (
+            (-180.0, -152.0, -17.9),
+            (152.0, 180.0, -17.9),
+            (-82.0, -62.0, -18.9),
+            (-18.0, 18.0, -22.4),
+            (-40.0, -30.0, -22.4),
+        )
+    )
+
+    @property
+    def n_rings(self) -> int:
+        return len(self.elevations_deg)
+
+    @property
+    def n_columns(self) -> int:
+        return int(round(360.0 / self.azimuth_step_deg))
+
+    @property
+    def n_rays(self) -> int:
+        return self.n_rings * self.n_columns
+
+
+def ray_grid(sensor: HDL64E) -> tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.int16]]:
+    """Unit ray directions of one sweep in the LiDAR frame, in storage order (ring-major).
+
+    Returns:
+        dirs: (R, 3) float32 unit directions, R = n_rings * n_columns.
+        ego_blocked: (R,) bool, rays that hit the ego vehicle (never return).
+        ring: (R,) int16 ring index per ray (0 = top).
+    """
+    el = np.deg2rad(np.asarray(sensor.elevations_deg, dtype=np.float64))[:, None]
+    az_deg = np.arange(sensor.n_columns, dtype=np.float64) * (360.0 / sensor.n_columns)
+    az_deg = np.where(az_deg >= 180.0, az_deg - 360.0, az_deg)[None, :]
+    az = np.deg2rad(az_deg)
+    dirs = np.stack(
+        np.broadcast_arrays(np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el) + 0 * az), axis=-1
+    ).reshape(-1, 3)
+    el_deg = np.broadcast_to(np.asarray(sensor.elevations_deg)[:, None], (sensor.n_rings, sensor.n_columns))
+    azb = np.broadcast_to(az_deg, el_deg.shape)
+    blocked = np.zeros(el_deg.shape, dtype=bool)
+    for lo, hi, max_el in sensor.ego_mask:
+        blocked |= (azb >= lo) & (azb <= hi) & (el_deg < max_el)
+    ring = np.broadcast_to(np.arange(sensor.n_rings, dtype=np.int16)[:, None], el_deg.shape)
+    return dirs.astype(np.float32), blocked.reshape(-1), ring.reshape(-1).copy()
+
+
+def jitter_directions(dirs: NDArray[np.float32], sigma_deg: float, rng: np.random.Generator) -> NDArray[np.float32]:
+    """Perturb (R,3) unit directions by a small random elevation change (sigma in degrees)."""
+    if sigma_deg <= 0:
+        return dirs
+    # first order in the (tiny) angle: z += d_el * cos(el); the length changes by O(d_el^2) only
+    d_el = rng.standard_normal(dirs.shape[0], dtype=np.float32) * np.float32(np.deg2rad(sigma_deg))
+    out = dirs.copy()
+    out[:, 2] += d_el * np.sqrt(np.maximum(0.0, 1.0 - dirs[:, 2] ** 2))
+    return out
+
+
+def detection_mask(
+    range_m: NDArray[np.float32],
+    reflectivity: NDArray[np.float32],
+    cos_incidence: NDArray[np.float32],
+    sensor: HDL64E,
+    rng: np.random.Generator,
+) -> NDArray[np.bool_]:
+    """Which hits return a point: random dropouts plus a soft detection threshold on received power.
+
+    Received power ~ reflectivity * cos(incidence) / range^2, normalised so that reflectivity 0.3 head-on
+    at ``detection_range_m`` is detected half of the time. All inputs (N,); returns (N,) bool.
+    """
+    power = (np.maximum(reflectivity, 0.02) / 0.3) * np.clip(cos_incidence, 0.05, 1.0) ** 0.5
+    power = power * (sensor.detection_range_m / np.maximum(range_m, 0.1)) ** 2
+    p_detect = 1.0 / (1.0 + np.exp(-(np.log(power)) / 0.2))
+    u = rng.random(range_m.shape[0], dtype=np.float32)
+    keep = u < p_detect * (1.0 - sensor.dropout_prob)
+    return keep & (range_m <= sensor.max_range_m) & (range_m > 0.9)
+
+
+def intensity_from_reflectivity(
+    reflectivity: NDArray[np.float32], cos_incidence: NDArray[np.float32], rng: np.random.Generator
+) -> NDArray[np.float32]:
+    """KITTI-like intensity in [0, 1], quantised to 0.01: material reflectivity, mild incidence falloff, noise."""
+    n = reflectivity.shape[0]
+    val = reflectivity * (0.6 + 0.4 * np.clip(cos_incidence, 0.0, 1.0)) + rng.normal(0.0, 0.05, n).astype(np.float32)
+    return np.round(np.clip(val, 0.0, 0.99), 2).astype(np.float32)

@@ -1,0 +1,278 @@
+"""The LiDAR simulator: a route, a lazily generated world and the HDL-64E model -> labelled scans.
+
+Frame ``i`` is a pure function of (route, seed, settings, i): the world is deterministic per seed and the
+sensor noise of frame ``i`` is drawn from ``default_rng([seed, 7, i])``, so frames can be generated in any
+order (random access for datasets, regeneration on demand for training) and come out identical.
+
+Memory: only the tiles near recent frames (LRU, ``tile_cache``) and the ray-casting scenes of the last few
+tile neighbourhoods are held; a 4541-frame KITTI-00 route never holds more than that.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sgm_odometry.simulation.meshes import GROUND, MeshBatch
+from sgm_odometry.simulation.routes import FRAME_DT_S, Route
+from sgm_odometry.simulation.sensor import (
+    HDL64E,
+    detection_mask,
+    intensity_from_reflectivity,
+    jitter_directions,
+    ray_grid,
+)
+from sgm_odometry.simulation.world import GROUND_CLASSES, REFLECTIVITY, World, build_road_network
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    """Simulator tunables (mirrors ``SimulationConfig`` in sgm_odometry.config)."""
+
+    tile_size_m: float = 40.0
+    neighbourhood_tiles: int = 2
+    tile_cache: int = 96
+    scene_cache: int = 3
+    label_max_range_m: float = 50.0
+    stuff_instance_ids: bool = True
+    moving_objects: bool = True
+    range_noise_sigma_m: float = 0.02
+    dropout_prob: float = 0.01
+    detection_range_m: float = 55.0
+    ray_threads: int = 0
+
+    @staticmethod
+    def from_config(cfg) -> "SimSettings":  # type: ignore[no-untyped-def]
+        """From a ``SimulationConfig`` (pydantic) or None (defaults)."""
+        if cfg is None:
+            return SimSettings()
+        return SimSettings(**{k: getattr(cfg, k) for k in SimSettings.__dataclass_fields__ if hasattr(cfg, k)})
+
+
+@dataclass(frozen=True)
+class SimFrame:
+    """One simulated scan in storage order (ring by ring).
+
+    Attributes:
+        points: (N, 4) float32 x, y, z [m] in the LiDAR frame, intensity [0, 1].
+        semantic_raw: (N,) uint16 SemanticKITTI raw ids (0 = unlabeled, beyond label_max_range_m).
+        instance_id: (N,) uint16 instance ids (0 = none).
+        ring: (N,) int16 beam index (0 = top).
+        T_world_lidar: (4, 4) pose of the scan.
+    """
+
+    frame_index: int
+    points: NDArray[np.float32]
+    semantic_raw: NDArray[np.uint16]
+    instance_id: NDArray[np.uint16]
+    ring: NDArray[np.int16]
+    T_world_lidar: NDArray[np.float64]
+
+    @property
+    def labels(self) -> NDArray[np.uint32]:
+        """(N,) uint32 SemanticKITTI labels (instance << 16 | semantic)."""
+        return (self.instance_id.astype(np.uint32) << 16) | self.semantic_raw.astype(np.uint32)
+
+
+class _Scene:
+    """A RaycastingScene over the static tiles of one neighbourhood, with per-triangle attributes."""
+
+    def __init__(self, world: World, cix: int, ciy: int, radius: int) -> None:
+        import open3d as o3d
+
+        tiles = [world.tile(cix + dx, ciy + dy) for dy in range(-radius, radius + 1) for dx in range(-radius, radius + 1)]
+        mesh = MeshBatch.concat([t.mesh for t in tiles])
+        self.semantic = mesh.semantic
+        self.instance = mesh.instance
+        self.reflectivity = mesh.reflectivity
+        self.n_triangles = mesh.n_triangles
+        self.scene = o3d.t.geometry.RaycastingScene()
+        self.scene.add_triangles(
+            o3d.core.Tensor(np.ascontiguousarray(mesh.vertices, dtype=np.float32)),
+            o3d.core.Tensor(np.ascontiguousarray(mesh.triangles, dtype=np.uint32)),
+        )
+        n = tiles[0].raster.shape[0]
+        side = 2 * radius + 1
+        raster = np.zeros((side * n, side * n), dtype=np.uint8)
+        for t in tiles:
+            r0, c0 = (t.iy - (ciy - radius)) * n, (t.ix - (cix - radius)) * n
+            raster[r0:r0 + n, c0:c0 + n] = t.raster
+        self.raster = raster
+        self.raster_origin = np.array([(cix - radius) * world.tile_size_m, (ciy - radius) * world.tile_size_m])
+        self.raster_res_m = world.raster_res_m
+
+    def ground_class(self, xy: NDArray[np.float64]) -> NDArray[np.uint16]:
+        ij = np.floor((xy - self.raster_origin) / self.raster_res_m).astype(np.int64)
+        n = self.raster.shape[0]
+        ij = np.clip(ij, 0, n - 1)
+        return GROUND_CLASSES[self.raster[ij[:, 1], ij[:, 0]]]
+
+
+class LidarSimulator:
+    """Labelled HDL-64E scans along a route through a procedural world.
+
+    Args:
+        route: the drive (10 Hz LiDAR poses + calibration).
+        seed: world and noise seed.
+        settings: simulator tunables (defaults: :class:`SimSettings`).
+        sensor: the sensor model (default: HDL-64E as in KITTI).
+    """
+
+    def __init__(self, route: Route, seed: int = 0, settings: SimSettings | None = None, sensor: HDL64E | None = None) -> None:
+        self.route = route
+        self.seed = int(seed)
+        self.settings = settings or SimSettings()
+        s = self.settings
+        self.sensor = sensor or HDL64E(range_noise_sigma_m=s.range_noise_sigma_m, dropout_prob=s.dropout_prob,
+                                       detection_range_m=s.detection_range_m)
+        self._road = None
+        self._world: World | None = None
+        self._scenes: OrderedDict[tuple[int, int], _Scene] = OrderedDict()
+        self._rays: tuple[NDArray[np.float32], NDArray[np.bool_], NDArray[np.int16]] | None = None
+        self._route_s: NDArray[np.float64] | None = None
+
+    def __len__(self) -> int:
+        return len(self.route)
+
+    @property
+    def world(self) -> World:
+        """The world (built on first use: the road network needs all route poses)."""
+        if self._world is None:
+            s = self.settings
+            road = build_road_network(self.route.T_world_lidar, self.seed, self.sensor.mount_height_m)
+            self._world = World(road, self.seed, tile_size_m=s.tile_size_m, tile_cache=s.tile_cache,
+                                stuff_instance_ids=s.stuff_instance_ids, moving_objects=s.moving_objects)
+            p = self.route.T_world_lidar[:, :2, 3]
+            self._route_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
+        return self._world
+
+    def _scene(self, xy: NDArray[np.float64]) -> _Scene:
+        world = self.world
+        key = world.tile_index(xy)
+        sc = self._scenes.get(key)
+        if sc is None:
+            sc = _Scene(world, key[0], key[1], self.settings.neighbourhood_tiles)
+            self._scenes[key] = sc
+            while len(self._scenes) > self.settings.scene_cache:
+                self._scenes.popitem(last=False)
+            log.debug("scene for tile %s: %d triangles", key, sc.n_triangles)
+        else:
+            self._scenes.move_to_end(key)
+        return sc
+
+    def _moving_columns(self, moving: MeshBatch, T_world_lidar: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """(n_columns,) bool: azimuth columns that can see any moving-object vertex (objects span < 180 deg)."""
+        n_col = self.sensor.n_columns
+        v = (moving.vertices.astype(np.float64) - T_world_lidar[:3, 3]) @ T_world_lidar[:3, :3]
+        az = np.arctan2(v[:, 1], v[:, 0])
+        col = np.floor(np.mod(az, 2 * np.pi) / (2 * np.pi) * n_col).astype(np.int64)
+        # group vertices per object (8-42 vertices per primitive, objects are contiguous): use instance ids
+        tri_inst = moving.instance
+        vert_inst = np.zeros(v.shape[0], dtype=np.int64)
+        vert_inst[moving.triangles.ravel()] = np.repeat(tri_inst, 3)
+        mask = np.zeros(n_col, dtype=bool)
+        for k in np.unique(vert_inst):
+            c = col[vert_inst == k]
+            a = az[vert_inst == k]
+            lo, hi = (c.min(), c.max()) if np.ptp(a) < np.pi else (None, None)
+            if lo is None:  # wraps across +-180 deg
+                cc = np.mod(c + n_col // 2, n_col)
+                lo, hi = cc.min() - n_col // 2, cc.max() - n_col // 2
+            idx = np.arange(lo - 2, hi + 3) % n_col
+            mask[idx] = True
+        return mask
+
+    def simulate(self, frame_index: int) -> SimFrame:
+        """Ray-cast frame ``frame_index`` of the route: points in the LiDAR frame with labels, ring order."""
+        import open3d as o3d
+
+        i = int(frame_index)
+        if not 0 <= i < len(self.route):
+            from sgm_odometry.errors import SimulationError
+
+            raise SimulationError(f"frame {i} is outside the route {self.route.name!r} (0..{len(self.route) - 1})")
+        T = self.route.T_world_lidar[i]
+        scene = self._scene(T[:2, 3])
+        assert self._route_s is not None
+        if self._rays is None:
+            self._rays = ray_grid(self.sensor)
+        dirs0, blocked, ring = self._rays
+        rng = np.random.default_rng([self.seed, 7, i])
+        dirs = jitter_directions(dirs0, self.sensor.beam_jitter_deg, rng)
+        R = T[:3, :3].astype(np.float32)
+        dw = dirs @ R.T
+        rays = np.empty((dirs.shape[0], 6), dtype=np.float32)
+        rays[:, :3] = T[:3, 3].astype(np.float32)
+        rays[:, 3:] = dw
+        rt = o3d.core.Tensor(rays)
+        nthreads = self.settings.ray_threads
+        hit = scene.scene.cast_rays(rt, nthreads=nthreads)
+        t_hit = hit["t_hit"].numpy()
+        prim = hit["primitive_ids"].numpy()
+        normals = hit["primitive_normals"].numpy()
+        valid = np.isfinite(t_hit) & ~blocked
+        sem = np.zeros(t_hit.shape[0], dtype=np.uint16)
+        inst = np.zeros(t_hit.shape[0], dtype=np.uint16)
+        refl = np.zeros(t_hit.shape[0], dtype=np.float32)
+        vi = np.flatnonzero(valid)
+        pv = prim[vi].astype(np.int64)
+        sem[vi], inst[vi], refl[vi] = scene.semantic[pv], scene.instance[pv], scene.reflectivity[pv]
+        # moving objects: a small second scene, nearest hit wins
+        moving = self.world.moving_mesh(i * FRAME_DT_S, float(self._route_s[i]), T[:2, 3])
+        if moving.n_triangles:
+            # cast only the columns whose azimuth can meet a moving object (a tiny BVH still costs per ray)
+            sub = np.flatnonzero(np.tile(self._moving_columns(moving, T), self.sensor.n_rings) & ~blocked)
+            dyn = o3d.t.geometry.RaycastingScene()
+            dyn.add_triangles(o3d.core.Tensor(moving.vertices), o3d.core.Tensor(moving.triangles.astype(np.uint32)))
+            hd = dyn.cast_rays(o3d.core.Tensor(rays[sub]), nthreads=nthreads)
+            t2 = hd["t_hit"].numpy()
+            c = np.isfinite(t2) & (t2 < t_hit[sub])
+            if np.any(c):
+                closer = sub[c]
+                p2 = hd["primitive_ids"].numpy()[c].astype(np.int64)
+                t_hit[closer] = t2[c]
+                normals[closer] = hd["primitive_normals"].numpy()[c]
+                sem[closer], inst[closer], refl[closer] = moving.semantic[p2], moving.instance[p2], moving.reflectivity[p2]
+                valid[closer] = True
+        idx = np.flatnonzero(valid)
+        t = t_hit[idx]
+        d_loc = dirs[idx]
+        cos_inc = np.abs(np.einsum("ij,ij->i", normals[idx], dw[idx])).astype(np.float32)
+        sem_v, inst_v, refl_v = sem[idx], inst[idx], refl[idx]
+        g = sem_v == GROUND
+        if np.any(g):
+            pw = T[:3, 3][None, :2] + dw[idx[g], :2].astype(np.float64) * t[g, None]
+            gc = scene.ground_class(pw)
+            sem_v[g] = gc
+            refl_v[g] = np.vectorize(REFLECTIVITY.get, otypes=[np.float32])(gc) if gc.size < 8 else _refl_lut()[gc]
+        keep = detection_mask(t, refl_v, cos_inc, self.sensor, rng)
+        idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v = (a[keep] for a in (idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v))
+        r = t + rng.normal(0.0, self.sensor.range_noise_sigma_m, t.shape[0]).astype(np.float32)
+        xyz = d_loc * r[:, None]
+        inten = intensity_from_reflectivity(refl_v, cos_inc, rng)
+        far = r > self.settings.label_max_range_m
+        sem_v[far] = 0
+        inst_v[far] = 0
+        points = np.empty((idx.shape[0], 4), dtype=np.float32)
+        points[:, :3] = xyz
+        points[:, 3] = inten
+        return SimFrame(i, points, sem_v, inst_v, ring[idx], T.copy())
+
+
+_LUT: NDArray[np.float32] | None = None
+
+
+def _refl_lut() -> NDArray[np.float32]:
+    global _LUT
+    if _LUT is None:
+        lut = np.full(1 << 16, 0.3, dtype=np.float32)
+        for k, v in REFLECTIVITY.items():
+            lut[k] = v
+        _LUT = lut
+    return _LUT

@@ -1,0 +1,608 @@
+"""Procedural outdoor world along a route, generated lazily per square tile and deterministic per seed.
+
+The road network is the route itself: the positions the car drives through, resampled every metre, are
+street centrelines (a revisit drives the same street, so the world stays the same). Everything else is a
+function of the world position only (never of the order tiles are generated in):
+
+* fields: smooth value noise gives each place an *urbanity* (open country / suburban / urban) and other
+  low-frequency choices (parking lane, forest); road, parking and sidewalk widths follow from the urbanity
+  of the nearest road sample;
+* ground: a height field mesh per tile, labelled through a 0.2 m raster (road, parking, sidewalk, terrain);
+* objects: per layer (buildings, fences, hedges, trees, poles, signs, parked vehicles, ...), candidates on a
+  global jittered lattice are kept when they fall in their band beside the road and win a local priority
+  contest against their neighbours, so tiles agree along their borders;
+* moving vehicles and pedestrians drive back and forth along stretches of the route (SemanticKITTI moving
+  ids 252-259).
+
+Instance ids (upper 16 bits of the labels) are unique within 480 m x 480 m (12 x 12 tiles of 40 m) for
+static objects, and within the route for moving ones, and identical in every frame that sees the object.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from sgm_odometry.simulation.meshes import GROUND, MeshBatch, boxes, cylinders, ellipsoids, grid
+
+log = logging.getLogger(__name__)
+
+# SemanticKITTI raw ids used here
+ROAD, PARKING, SIDEWALK, OTHER_GROUND, TERRAIN = 40, 44, 48, 49, 72
+BUILDING, FENCE, OTHER_STRUCTURE, VEGETATION, TRUNK, POLE, SIGN = 50, 51, 52, 70, 71, 80, 81
+CAR, BICYCLE, TRUCK, OTHER_VEHICLE, PERSON, OTHER_OBJECT = 10, 11, 18, 20, 30, 99
+MOVING_CAR, MOVING_BICYCLIST, MOVING_PERSON, MOVING_TRUCK, MOVING_OTHER_VEHICLE = 252, 253, 254, 258, 259
+
+# material reflectivity per class (means measured on real SemanticKITTI intensities, see sensor.py)
+REFLECTIVITY: dict[int, float] = {
+    ROAD: 0.24, PARKING: 0.29, SIDEWALK: 0.30, OTHER_GROUND: 0.30, TERRAIN: 0.33, BUILDING: 0.36, FENCE: 0.32,
+    OTHER_STRUCTURE: 0.35, VEGETATION: 0.34, TRUNK: 0.28, POLE: 0.26, SIGN: 0.75, CAR: 0.16, BICYCLE: 0.35,
+    TRUCK: 0.28, OTHER_VEHICLE: 0.24, PERSON: 0.42, OTHER_OBJECT: 0.32,
+}
+GROUND_CLASSES = np.array([ROAD, PARKING, SIDEWALK, OTHER_GROUND, TERRAIN], dtype=np.uint16)
+_RASTER_CODES = {ROAD: 0, PARKING: 1, SIDEWALK: 2, OTHER_GROUND: 3, TERRAIN: 4}
+
+TILE_PERIOD = 12  # static instance ids repeat every 12 tiles in x and y
+MOVING_ID_BASE = 40000
+
+
+# --- deterministic hashing and noise ------------------------------------------------------------------
+
+
+def hash01(seed: int, layer: int, *keys: NDArray[np.integer]) -> NDArray[np.float64]:
+    """Uniform [0,1) numbers from integer keys (broadcast), a pure function of (seed, layer, keys)."""
+    with np.errstate(over="ignore"):
+        h = np.uint64(0x9E3779B97F4A7C15) * np.uint64((seed * 1000003 + layer * 7919 + 12345) & 0xFFFFFFFF)
+        for k in keys:
+            h = h ^ (np.asarray(k).astype(np.int64).astype(np.uint64) + np.uint64(0x632BE59BD9B4E019))
+            h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+            h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+            h = h ^ (h >> np.uint64(31))
+    return (h >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+
+def value_noise(xy: NDArray[np.float64], scale_m: float, seed: int, layer: int) -> NDArray[np.float64]:
+    """Smooth noise in [0,1] over the plane (bilinear with smoothstep between lattice values every scale_m)."""
+    g = xy / scale_m
+    i = np.floor(g).astype(np.int64)
+    f = g - i
+    f = f * f * (3 - 2 * f)
+    ix, iy = i[:, 0], i[:, 1]
+    v00 = hash01(seed, layer, ix, iy)
+    v10 = hash01(seed, layer, ix + 1, iy)
+    v01 = hash01(seed, layer, ix, iy + 1)
+    v11 = hash01(seed, layer, ix + 1, iy + 1)
+    a = v00 + (v10 - v00) * f[:, 0]
+    b = v01 + (v11 - v01) * f[:, 0]
+    return a + (b - a) * f[:, 1]
+
+
+# --- the road network ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RoadNetwork:
+    """Street centreline samples (S) every ~1 m along the route, with per-sample street attributes.
+
+    Attributes:
+        xy: (S, 2) positions [m]; z_m: (S,) road surface height [m]; tangent: (S, 2) unit directions;
+        s_m: (S,) arc length along the route [m]; urbanity: (S,) in [0, 1];
+        road_half_m, parking_m, sidewalk_m: (S,) widths [m] of the road half, parking lane, sidewalk.
+    """
+
+    xy: NDArray[np.float64]
+    z_m: NDArray[np.float64]
+    tangent: NDArray[np.float64]
+    s_m: NDArray[np.float64]
+    urbanity: NDArray[np.float64]
+    road_half_m: NDArray[np.float64]
+    parking_m: NDArray[np.float64]
+    sidewalk_m: NDArray[np.float64]
+    tree: cKDTree
+
+    @property
+    def length_m(self) -> float:
+        return float(self.s_m[-1])
+
+    def query(self, xy: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """Distance [m] to the nearest centreline sample and its index, for (K,2) points."""
+        d, i = self.tree.query(xy, k=1)
+        return d, i
+
+    def edges(self, idx: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Distances from the centreline of the road edge, the parking lane's outer edge, the sidewalk's outer edge."""
+        road = self.road_half_m[idx]
+        park = road + self.parking_m[idx]
+        return road, park, park + self.sidewalk_m[idx]
+
+    def ground_height(self, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Road-surface height [m] at (K,2) points: inverse-distance weighting of the 4 nearest samples."""
+        k = min(4, self.xy.shape[0])
+        d, i = self.tree.query(xy, k=k)
+        if k == 1:
+            return self.z_m[i]
+        w = 1.0 / np.maximum(d, 0.5) ** 2
+        return (self.z_m[i] * w).sum(1) / w.sum(1)
+
+    def at_arclength(self, s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Positions (K,2), heights (K,) and tangents (K,2) at arc lengths s (K,) [m] along the route."""
+        s = np.clip(s, 0.0, self.s_m[-1])
+        x = np.interp(s, self.s_m, self.xy[:, 0])
+        y = np.interp(s, self.s_m, self.xy[:, 1])
+        z = np.interp(s, self.s_m, self.z_m)
+        tx = np.interp(s, self.s_m, self.tangent[:, 0])
+        ty = np.interp(s, self.s_m, self.tangent[:, 1])
+        t = np.stack([tx, ty], 1)
+        t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
+        return np.stack([x, y], 1), z, t
+
+
+def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_height_m: float = 1.73,
+                       spacing_m: float = 1.0) -> RoadNetwork:
+    """Road centreline from the LiDAR poses (N,4,4) of the whole route (only positions are kept)."""
+    p = T_world_lidar[:, :3, 3]
+    # the road surface lies mount_height_m below the sensor along the sensor's up axis
+    ground = p - mount_height_m * T_world_lidar[:, :3, 2]
+    step = np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(step)]
+    keep = np.r_[True, step > 1e-6]
+    s, p, ground = s[keep], p[keep], ground[keep]
+    if s[-1] < spacing_m:  # a route that does not move: a short street along the sensor's heading
+        h = T_world_lidar[0, :2, 0] / max(np.linalg.norm(T_world_lidar[0, :2, 0]), 1e-9)
+        off = np.linspace(-20, 20, 41)[:, None]
+        xy = p[0, :2] + off * h
+        z = np.full(41, ground[0, 2])
+        s = off[:, 0] + 20
+    else:
+        ss = np.arange(0.0, s[-1] + 1e-9, spacing_m)
+        xy = np.stack([np.interp(ss, s, p[:, 0]), np.interp(ss, s, p[:, 1])], 1)
+        z = np.interp(ss, s, ground[:, 2])
+        s = ss
+    tan = np.gradient(xy, axis=0) if xy.shape[0] > 1 else np.array([[1.0, 0.0]])
+    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-9)
+    urb = value_noise(xy, 320.0, seed, 1)
+    urb = np.clip((urb - 0.2) / 0.6, 0.0, 1.0)
+    wobble = value_noise(xy, 90.0, seed, 2)
+    road_half = np.where(urb > 0.62, 4.2, np.where(urb > 0.33, 3.7, 3.1)) + 0.8 * wobble
+    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.25, 0.5)
+    parking = np.where(parking_on & (urb > 0.33), 2.3, 0.0)
+    sidewalk = np.where(urb > 0.62, 3.2, np.where(urb > 0.33, 1.8, 0.0)) + 0.8 * wobble * (urb > 0.33)
+    return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, cKDTree(xy))
+
+
+# --- object layers ------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Layer:
+    """Placement rule of one object kind.
+
+    Candidates sit on a jittered lattice of ``cell_m``; one is kept when its distance beyond the reference
+    edge (``edge``: road | park | side) lies in ``band_m``, a draw falls below ``density`` of its zone
+    (country, suburban, urban), and no kept-eligible neighbour within ``spacing_m`` has a higher priority.
+    ``snap_m``: move the candidate laterally to exactly this offset beyond the edge.
+    """
+
+    name: str
+    layer_id: int
+    cell_m: float
+    spacing_m: float
+    edge: str
+    band_m: tuple[float, float]
+    density: tuple[float, float, float]
+    snap_m: float | None = None
+
+
+LAYERS: tuple[Layer, ...] = (
+    Layer("parked", 10, 2.5, 5.6, "road", (0.0, 2.5), (0.0, 0.25, 0.3), snap_m=1.15),
+    Layer("building_urban", 11, 6.0, 7.0, "side", (0.0, 6.0), (0.0, 0.0, 1.0), snap_m=0.4),
+    Layer("block", 26, 12.0, 13.0, "side", (16.0, 140.0), (0.0, 0.25, 0.9)),
+    Layer("house", 12, 9.0, 14.0, "side", (3.0, 10.0), (0.0, 0.85, 0.0), snap_m=4.5),
+    Layer("farm", 13, 25.0, 60.0, "side", (12.0, 45.0), (0.12, 0.0, 0.0)),
+    Layer("fence", 14, 6.0, 9.0, "side", (0.0, 3.0), (0.25, 0.55, 0.05), snap_m=0.5),
+    Layer("hedge", 15, 5.0, 6.0, "side", (0.5, 3.5), (0.4, 0.8, 0.3), snap_m=1.8),
+    Layer("street_tree", 16, 5.0, 7.0, "park", (0.0, 3.0), (0.0, 0.8, 0.85), snap_m=0.7),
+    Layer("treeline", 27, 4.0, 4.5, "side", (1.5, 7.0), (0.75, 0.2, 0.0)),
+    Layer("garden_tree", 17, 5.0, 5.0, "side", (1.0, 60.0), (0.0, 0.5, 0.15)),
+    Layer("wood", 18, 4.5, 4.2, "side", (3.0, 120.0), (0.75, 0.4, 0.0)),
+    Layer("bush", 19, 4.0, 3.5, "side", (0.5, 12.0), (0.45, 0.35, 0.0)),
+    Layer("pole", 20, 5.0, 24.0, "park", (0.0, 3.0), (0.0, 0.8, 0.9), snap_m=0.45),
+    Layer("utility_pole", 21, 8.0, 45.0, "road", (0.0, 4.0), (0.5, 0.0, 0.0), snap_m=2.0),
+    Layer("sign", 22, 8.0, 30.0, "park", (0.0, 3.0), (0.35, 0.45, 0.55), snap_m=0.35),
+    Layer("person", 23, 4.0, 2.0, "park", (0.5, 3.5), (0.0, 0.03, 0.12)),
+    Layer("bicycle", 24, 4.0, 2.0, "park", (0.4, 1.6), (0.0, 0.02, 0.08)),
+    Layer("object", 25, 4.0, 4.0, "park", (0.3, 3.0), (0.02, 0.06, 0.12)),
+)
+
+
+def _zone(urbanity: NDArray[np.float64]) -> NDArray[np.int64]:
+    """0 country, 1 suburban, 2 urban."""
+    return np.where(urbanity > 0.62, 2, np.where(urbanity > 0.33, 1, 0))
+
+
+@dataclass
+class Placement:
+    """Kept candidates of one layer inside one tile."""
+
+    xy: NDArray[np.float64]  # (M,2) position (snapped)
+    yaw: NDArray[np.float64]  # (M,) along the street
+    normal: NDArray[np.float64]  # (M,2) unit vector pointing away from the street
+    zone: NDArray[np.int64]
+    rnd: NDArray[np.float64]  # (M, 8) per-object uniform numbers for sizes etc.
+    side_edge: NDArray[np.float64]  # (M,) sidewalk outer-edge distance of the nearest sample
+
+
+def place_layer(road: RoadNetwork, layer: Layer, seed: int, x0: float, y0: float, size_m: float) -> Placement:
+    """Candidates of ``layer`` kept inside the tile [x0, x0+size) x [y0, y0+size)."""
+    margin = layer.spacing_m + layer.cell_m + (layer.snap_m or 0.0) + 3.0
+    c = layer.cell_m
+    ix = np.arange(int(np.floor((x0 - margin) / c)), int(np.floor((x0 + size_m + margin) / c)) + 1)
+    iy = np.arange(int(np.floor((y0 - margin) / c)), int(np.floor((y0 + size_m + margin) / c)) + 1)
+    gx, gy = np.meshgrid(ix, iy, indexing="ij")
+    gx, gy = gx.ravel(), gy.ravel()
+    lid = layer.layer_id
+    xy = np.stack([(gx + hash01(seed, lid, gx, gy, 0)) * c, (gy + hash01(seed, lid, gx, gy, 1)) * c], 1)
+    prio = hash01(seed, lid, gx, gy, 2)
+    draw = hash01(seed, lid, gx, gy, 3)
+    d, idx = road.query(xy)
+    e_road, e_park, e_side = road.edges(idx)
+    ref = {"road": e_road, "park": e_park, "side": e_side}[layer.edge]
+    beyond = d - ref
+    zone = _zone(road.urbanity[idx])
+    ok = (beyond >= layer.band_m[0]) & (beyond <= layer.band_m[1]) & (draw < np.asarray(layer.density)[zone])
+    if layer.name == "parked":
+        ok &= road.parking_m[idx] > 0
+    if layer.name == "wood":  # woods are patches: a low-frequency forest field decides where
+        ok &= value_noise(xy, 140.0, seed, 4) > np.where(zone == 0, 0.4, 0.6)
+    normal = (xy - road.xy[idx]) / np.maximum(d, 1e-6)[:, None]
+    if layer.snap_m is not None:
+        xy = road.xy[idx] + normal * (ref + layer.snap_m)[:, None]
+    sel = np.flatnonzero(ok)
+    if sel.size == 0:
+        return Placement(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 8)), np.zeros(0))
+    pts, pr = xy[sel], prio[sel]
+    tree = cKDTree(pts)
+    pairs = tree.query_pairs(layer.spacing_m, output_type="ndarray")
+    win = np.ones(sel.size, dtype=bool)
+    if pairs.size:
+        lose = np.where(pr[pairs[:, 0]] < pr[pairs[:, 1]], pairs[:, 0], pairs[:, 1])
+        win[lose] = False
+    inside = (pts[:, 0] >= x0) & (pts[:, 0] < x0 + size_m) & (pts[:, 1] >= y0) & (pts[:, 1] < y0 + size_m)
+    keep = sel[win & inside]
+    # a second query at the final position: the nearest sample may differ after snapping
+    t = road.tangent[idx[keep]]
+    rnd = np.stack([hash01(seed, lid, gx[keep], gy[keep], 10 + j) for j in range(8)], 1)
+    return Placement(xy[keep], np.arctan2(t[:, 1], t[:, 0]), normal[keep], zone[keep], rnd, e_side[keep])
+
+
+# --- tiles --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Tile:
+    """Static content of one tile: a merged mesh and the ground-class raster."""
+
+    ix: int
+    iy: int
+    mesh: MeshBatch
+    raster: NDArray[np.uint8]  # (n, n) ground class codes (index into GROUND_CLASSES), row = y, col = x
+    n_objects: int
+
+
+class World:
+    """Lazily generated world along a road network. Tiles are kept in an LRU cache of ``tile_cache`` tiles.
+
+    Args:
+        road: the street network (from :func:`build_road_network`).
+        seed: world seed.
+        tile_size_m: tile side [m].
+        raster_res_m: ground-label raster resolution [m].
+        stuff_instance_ids: give buildings, fences, vegetation, trunks, poles and signs instance ids too
+            (SemanticKITTI gives ids to vehicles and people only).
+    """
+
+    def __init__(self, road: RoadNetwork, seed: int, tile_size_m: float = 40.0, raster_res_m: float = 0.2,
+                 ground_step_m: float = 2.0, tile_cache: int = 96, stuff_instance_ids: bool = True,
+                 moving_objects: bool = True) -> None:
+        self.road = road
+        self.seed = int(seed)
+        self.tile_size_m = float(tile_size_m)
+        self.raster_res_m = float(raster_res_m)
+        self.ground_step_m = float(ground_step_m)
+        self.tile_cache = int(tile_cache)
+        self.stuff_instance_ids = stuff_instance_ids
+        self.moving_objects = moving_objects
+        self._tiles: OrderedDict[tuple[int, int], Tile] = OrderedDict()
+        self._movers: dict[int, dict[str, NDArray[np.float64]]] = {}
+
+    # -- tiles ---------------------------------------------------------------------------------------
+
+    def tile_index(self, xy: NDArray[np.float64]) -> tuple[int, int]:
+        return int(np.floor(xy[0] / self.tile_size_m)), int(np.floor(xy[1] / self.tile_size_m))
+
+    def tile(self, ix: int, iy: int) -> Tile:
+        key = (ix, iy)
+        t = self._tiles.get(key)
+        if t is not None:
+            self._tiles.move_to_end(key)
+            return t
+        t = self._make_tile(ix, iy)
+        self._tiles[key] = t
+        while len(self._tiles) > self.tile_cache:
+            self._tiles.popitem(last=False)
+        return t
+
+    def _terrain_height(self, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        d, idx = self.road.query(xy)
+        _, _, e_side = self.road.edges(idx)
+        base = self.road.ground_height(xy)
+        # off the street the land rolls gently (embankments, fields); sidewalks sit on a 12 cm curb
+        off = np.clip((d - e_side - 6.0) / 25.0, 0.0, 1.0)
+        hills = (value_noise(xy, 60.0, self.seed, 5) - 0.5) * 5.0
+        curb = np.where((d > self.road.road_half_m[idx] + self.road.parking_m[idx]) & (self.road.sidewalk_m[idx] > 0), 0.12, 0.0)
+        return base + off * hills + curb
+
+    def _ground_codes(self, xy: NDArray[np.float64]) -> NDArray[np.uint8]:
+        d, idx = self.road.query(xy)
+        e_road, e_park, e_side = self.road.edges(idx)
+        zone = _zone(self.road.urbanity[idx])
+        code = np.full(xy.shape[0], _RASTER_CODES[TERRAIN], dtype=np.uint8)
+        # urban blocks: paved to the building line (sidewalk); elsewhere lawns / fields (terrain)
+        urban_paved = (zone == 2) & (d <= e_side + 3.0)
+        code[urban_paved] = _RASTER_CODES[SIDEWALK]
+        code[(d <= e_side) & (self.road.sidewalk_m[idx] > 0)] = _RASTER_CODES[SIDEWALK]
+        code[d <= e_park] = _RASTER_CODES[PARKING]
+        code[d <= e_road] = _RASTER_CODES[ROAD]
+        # country lanes have a gravel shoulder (other-ground)
+        code[(zone == 0) & (d > e_road) & (d <= e_road + 0.8)] = _RASTER_CODES[OTHER_GROUND]
+        return code
+
+    def _instance_ids(self, ix: int, iy: int, n: int) -> NDArray[np.uint16]:
+        base = ((ix % TILE_PERIOD) * TILE_PERIOD + (iy % TILE_PERIOD)) * 256
+        if n > 255:
+            log.warning("tile (%d, %d) holds %d objects; instance ids beyond 255 repeat within the tile", ix, iy, n)
+        return (1 + base + (np.arange(n) % 255)).astype(np.uint16)
+
+    def _make_tile(self, ix: int, iy: int) -> Tile:
+        T = self.tile_size_m
+        x0, y0 = ix * T, iy * T
+        rng = np.random.default_rng([self.seed, 77, ix + (1 << 20), iy + (1 << 20)])
+        parts: list[MeshBatch] = [grid(x0, y0, T, self.ground_step_m, self._terrain_height)]
+        objs: list[tuple[str, Placement]] = [(L.name, place_layer(self.road, L, self.seed, x0, y0, T)) for L in LAYERS]
+        n_total = sum(p.xy.shape[0] for _, p in objs)
+        ids = self._instance_ids(ix, iy, n_total)
+        k = 0
+        for name, p in objs:
+            m = p.xy.shape[0]
+            if m == 0:
+                continue
+            parts.append(self._build(name, p, ids[k:k + m], rng))
+            k += m
+        mesh = MeshBatch.concat(parts)
+        n = int(round(T / self.raster_res_m))
+        c = x0 + (np.arange(n) + 0.5) * self.raster_res_m
+        r = y0 + (np.arange(n) + 0.5) * self.raster_res_m
+        gx, gy = np.meshgrid(c, r, indexing="xy")
+        raster = self._ground_codes(np.stack([gx.ravel(), gy.ravel()], 1)).reshape(n, n)
+        return Tile(ix, iy, mesh, raster, n_total)
+
+    def _sid(self, ids: NDArray[np.uint16]) -> NDArray[np.uint16] | int:
+        return ids if self.stuff_instance_ids else 0
+
+    def _build(self, name: str, p: Placement, ids: NDArray[np.uint16], rng: np.random.Generator) -> MeshBatch:
+        """Meshes of the placed objects of one layer (all instances at once)."""
+        m = p.xy.shape[0]
+        u = p.rnd
+        z = self.road.ground_height(p.xy)
+        z_t = self._terrain_height(p.xy)
+        refl_jit = 0.85 + 0.3 * u[:, 7]
+        if name == "parked":
+            return vehicles(p.xy, z, p.yaw + np.where(u[:, 6] < 0.5, 0.0, np.pi), u, ids, moving=False, refl_jit=refl_jit)
+        if name in ("building_urban", "block", "house", "farm"):
+            if name in ("building_urban", "block"):
+                along, depth, h = 10 + 18 * u[:, 0], 10 + 10 * u[:, 1], 7 + 17 * u[:, 2] ** 1.5
+            elif name == "house":
+                along, depth, h = 8 + 7 * u[:, 0], 7 + 6 * u[:, 1], 3.5 + 4.5 * u[:, 2]
+            else:
+                along, depth, h = 10 + 20 * u[:, 0], 8 + 12 * u[:, 1], 4 + 5 * u[:, 2]
+            setback = np.where(name == "house", 4.0, 1.5) * u[:, 5]
+            centre = p.xy + p.normal * (depth / 2 + setback)[:, None]
+            ok = self._clear_of_streets(centre, p.yaw, along, depth)
+            mb = boxes(np.c_[centre, z_t - 0.3][ok], np.c_[along, depth, h + 0.3][ok], p.yaw[ok], BUILDING,
+                       self._sid(ids)[ok] if self.stuff_instance_ids else 0, REFLECTIVITY[BUILDING] * refl_jit[ok])
+            # some urban buildings get a lower wing set further back (L-shaped blocks)
+            wing = ok & (u[:, 3] < 0.35) & (name != "farm")
+            if np.any(wing):
+                c2 = centre + p.normal * (0.5 * depth)[:, None] + np.c_[np.cos(p.yaw), np.sin(p.yaw)] * (0.3 * along)[:, None]
+                ok2 = wing & self._clear_of_streets(c2, p.yaw, 0.5 * along, depth)
+                mb = MeshBatch.concat([mb, boxes(np.c_[c2, z_t - 0.3][ok2], np.c_[0.5 * along, depth, 0.6 * h + 0.3][ok2],
+                                                 p.yaw[ok2], BUILDING, self._sid(ids)[ok2] if self.stuff_instance_ids else 0,
+                                                 REFLECTIVITY[BUILDING] * refl_jit[ok2])])
+            return mb
+        if name == "fence":
+            length, h = 6 + 10 * u[:, 0], 1.0 + 0.9 * u[:, 1]
+            return boxes(np.c_[p.xy, z_t], np.c_[length, np.full(m, 0.08), h], p.yaw, FENCE, self._sid(ids),
+                         REFLECTIVITY[FENCE] * refl_jit)
+        if name == "hedge":
+            length, h, w = 4 + 7 * u[:, 0], 1.1 + 1.1 * u[:, 1], 0.8 + 0.6 * u[:, 2]
+            return boxes(np.c_[p.xy, z_t], np.c_[length, w, h], p.yaw, VEGETATION, self._sid(ids), REFLECTIVITY[VEGETATION] * refl_jit)
+        if name in ("street_tree", "garden_tree", "wood", "treeline"):
+            trunk_h = 1.8 + 2.2 * u[:, 0]
+            trunk_r = 0.12 + 0.22 * u[:, 1]
+            crown_r = 1.6 + 2.6 * u[:, 2]
+            crown_h = crown_r * (0.8 + 0.6 * u[:, 3])
+            base = np.c_[p.xy, z_t - 0.1]
+            tr = cylinders(base, trunk_r, trunk_h + 0.5 * crown_h + 0.1, TRUNK, self._sid(ids), REFLECTIVITY[TRUNK] * refl_jit)
+            centre = np.c_[p.xy, z_t + trunk_h + crown_h]
+            cr = ellipsoids(centre, np.c_[crown_r, crown_r * (0.8 + 0.3 * u[:, 4]), crown_h], 2 * np.pi * u[:, 5],
+                            VEGETATION, self._sid(ids), REFLECTIVITY[VEGETATION] * refl_jit, rng)
+            return MeshBatch.concat([tr, cr])
+        if name == "bush":
+            r = 0.5 + 1.0 * u[:, 0]
+            centre = np.c_[p.xy, z_t + 0.6 * r]
+            return ellipsoids(centre, np.c_[r, r * (0.7 + 0.5 * u[:, 1]), 0.8 * r], 2 * np.pi * u[:, 2], VEGETATION,
+                              self._sid(ids), REFLECTIVITY[VEGETATION] * refl_jit, rng, roughness=0.25)
+        if name in ("pole", "utility_pole"):
+            r = (0.09 + 0.06 * u[:, 0]) if name == "pole" else (0.13 + 0.05 * u[:, 0])
+            h = (5.0 + 4.0 * u[:, 1]) if name == "pole" else (7.0 + 3.0 * u[:, 1])
+            return cylinders(np.c_[p.xy, z_t - 0.1], r, h, POLE, self._sid(ids), REFLECTIVITY[POLE] * refl_jit)
+        if name == "sign":
+            h = 2.1 + 0.8 * u[:, 0]
+            post = cylinders(np.c_[p.xy, z_t - 0.1], np.full(m, 0.04), h, POLE, self._sid(ids), REFLECTIVITY[POLE])
+            w = 0.55 + 0.5 * u[:, 1]
+            hh = 0.55 + 0.5 * u[:, 2]
+            face_yaw = p.yaw + np.where(u[:, 3] < 0.5, 0.0, np.pi)
+            plate = boxes(np.c_[p.xy, z_t + h - 0.1] + np.c_[np.zeros((m, 2)), np.zeros(m)], np.c_[np.full(m, 0.05), w, hh],
+                          face_yaw, SIGN, self._sid(ids), REFLECTIVITY[SIGN] * refl_jit)
+            return MeshBatch.concat([post, plate])
+        if name == "person":
+            return people(p.xy, z_t, u, ids, moving=False)
+        if name == "bicycle":
+            return boxes(np.c_[p.xy, z_t + 0.25], np.c_[np.full(m, 1.7), np.full(m, 0.45), np.full(m, 0.8)], p.yaw,
+                         BICYCLE, ids, REFLECTIVITY[BICYCLE] * refl_jit)
+        if name == "object":
+            s = 0.5 + 0.8 * u[:, 0]
+            return boxes(np.c_[p.xy, z_t], np.c_[s, s * (0.6 + 0.6 * u[:, 1]), 0.8 + 0.6 * u[:, 2]], p.yaw, OTHER_OBJECT,
+                         ids, REFLECTIVITY[OTHER_OBJECT] * refl_jit)
+        raise ValueError(f"unknown layer {name}")
+
+    def _clear_of_streets(self, centre: NDArray[np.float64], yaw: NDArray[np.float64], along: NDArray[np.float64],
+                          depth: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """True where a footprint (corners and edge midpoints) stays beyond every street's sidewalk."""
+        if centre.shape[0] == 0:
+            return np.zeros(0, dtype=bool)
+        c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+        fx = np.array([-0.5, 0.0, 0.5, -0.5, 0.5, -0.5, 0.0, 0.5])[None, :] * along[:, None]
+        fy = np.array([-0.5, -0.5, -0.5, 0.0, 0.0, 0.5, 0.5, 0.5])[None, :] * depth[:, None]
+        px = centre[:, :1] + c * fx - s * fy
+        py = centre[:, 1:] + s * fx + c * fy
+        pts = np.stack([px.ravel(), py.ravel()], 1)
+        d, idx = self.road.query(pts)
+        _, _, e_side = self.road.edges(idx)
+        return np.all((d - e_side).reshape(-1, 8) > 0.2, axis=1)
+
+    # -- moving objects ------------------------------------------------------------------------------
+
+    _SLOT_M = 60.0
+
+    def _slot_movers(self, slot: int) -> dict[str, NDArray[np.float64]]:
+        """Moving objects whose stretch starts in route slot ``slot`` (60 m of arc length)."""
+        got = self._movers.get(slot)
+        if got is not None:
+            return got
+        rng = np.random.default_rng([self.seed, 91, slot])
+        s0 = slot * self._SLOT_M
+        _, idx = self.road.query(self.road.at_arclength(np.array([s0 + 30.0]))[0])
+        zone = int(_zone(self.road.urbanity[idx])[0])
+        n_veh = rng.poisson((0.25, 0.5, 0.8)[zone])
+        n_ped = rng.poisson((0.0, 0.3, 1.2)[zone])
+        n = n_veh + n_ped
+        kind = np.r_[np.zeros(n_veh), np.ones(n_ped)]  # 0 vehicle, 1 pedestrian
+        out = {
+            "kind": kind,
+            "start": s0 + rng.uniform(0, self._SLOT_M, n),
+            "length": np.where(kind == 0, rng.uniform(60, 160, n), rng.uniform(10, 30, n)),
+            "speed": np.where(kind == 0, rng.uniform(4, 11, n), rng.uniform(0.8, 1.6, n)),
+            "phase": rng.uniform(0, 1, n),
+            "side": np.where(rng.uniform(0, 1, n) < 0.5, -1.0, 1.0),
+            "u": rng.uniform(0, 1, (n, 8)),
+            "id": (MOVING_ID_BASE + (slot % 2500) * 10 + np.arange(n) % 10).astype(np.float64),
+        }
+        self._movers[slot] = out
+        if len(self._movers) > 4096:
+            self._movers.pop(next(iter(self._movers)))
+        return out
+
+    def moving_mesh(self, t_s: float, s_route_m: float, ego_xy: NDArray[np.float64], reach_m: float = 220.0) -> MeshBatch:
+        """Meshes of the moving objects at time ``t_s`` near route arc length ``s_route_m``.
+
+        Objects move back and forth over their stretch; those within 4 m of the ego position are left out.
+        """
+        if not self.moving_objects:
+            return MeshBatch.empty()
+        lo = int(np.floor((s_route_m - reach_m) / self._SLOT_M))
+        hi = int(np.floor((s_route_m + reach_m) / self._SLOT_M))
+        n_slots = int(np.ceil(self.road.length_m / self._SLOT_M))
+        slots = [k for k in range(max(lo, 0), min(hi, n_slots) + 1)]
+        ms = [self._slot_movers(k) for k in slots]
+        if not ms or sum(m["kind"].size for m in ms) == 0:
+            return MeshBatch.empty()
+        M = {k: np.concatenate([m[k] for m in ms]) for k in ms[0]}
+        period = 2.0 * M["length"] / M["speed"]
+        ph = (t_s / period + M["phase"]) % 1.0
+        forward = ph < 0.5
+        frac = np.where(forward, 2 * ph, 2 - 2 * ph)
+        s = M["start"] + frac * M["length"]
+        xy, z, tan = self.road.at_arclength(s)
+        _, idx = self.road.query(xy)
+        e_road, e_park, _ = self.road.edges(idx)
+        normal = np.c_[-tan[:, 1], tan[:, 0]] * M["side"][:, None]
+        lateral = np.where(M["kind"] == 0, 0.45 * e_road, e_park + 1.3)
+        pos = xy + normal * lateral[:, None]
+        yaw = np.arctan2(tan[:, 1], tan[:, 0]) + np.where(forward, 0.0, np.pi)
+        far = np.linalg.norm(pos - ego_xy[None, :2], axis=1) > 4.0
+        veh = far & (M["kind"] == 0)
+        ped = far & (M["kind"] == 1)
+        z_pos = self.road.ground_height(pos)
+        parts = [
+            vehicles(pos[veh], z_pos[veh], yaw[veh], M["u"][veh], M["id"][veh].astype(np.uint16), moving=True,
+                     refl_jit=0.85 + 0.3 * M["u"][veh][:, 7]),
+            people(pos[ped], z_pos[ped] + np.where(e_park[ped] > e_road[ped], 0.12, 0.0), M["u"][ped],
+                   M["id"][ped].astype(np.uint16), moving=True),
+        ]
+        return MeshBatch.concat(parts)
+
+
+def vehicles(xy: NDArray[np.float64], z: NDArray[np.float64], yaw: NDArray[np.float64], u: NDArray[np.float64],
+             ids: NDArray[np.uint16], moving: bool, refl_jit: NDArray[np.float64]) -> MeshBatch:
+    """Cars (body + cabin), vans/buses (other-vehicle) and trucks (cab + box), chosen by ``u[:, 4]``."""
+    m = xy.shape[0]
+    if m == 0:
+        return MeshBatch.empty()
+    kind = np.where(u[:, 4] < 0.92, 0, np.where(u[:, 4] < 0.96, 1, 2))  # 0 car, 1 other-vehicle, 2 truck
+    fwd = np.c_[np.cos(yaw), np.sin(yaw)]
+    sem_car, sem_van, sem_truck = (MOVING_CAR, MOVING_OTHER_VEHICLE, MOVING_TRUCK) if moving else (CAR, OTHER_VEHICLE, TRUCK)
+    parts = []
+    c = kind == 0
+    if np.any(c):
+        L, W = 3.9 + 0.8 * u[c, 0], 1.7 + 0.2 * u[c, 1]
+        r = REFLECTIVITY[CAR] * (0.4 + 1.6 * u[c, 2]) * refl_jit[c]  # dark to bright paint
+        parts.append(boxes(np.c_[xy[c], z[c] + 0.28], np.c_[L, W, np.full(c.sum(), 0.72)], yaw[c], sem_car, ids[c], r))
+        cab = np.c_[xy[c] - fwd[c] * (0.12 * L)[:, None], z[c] + 1.0]
+        parts.append(boxes(cab, np.c_[0.52 * L, 0.92 * W, 0.42 + 0.12 * u[c, 3]], yaw[c], sem_car, ids[c], 0.6 * r))
+    v = kind == 1
+    if np.any(v):
+        bus = u[v, 5] < 0.3
+        L = np.where(bus, 10.0 + 2.0 * u[v, 0], 4.8 + 0.8 * u[v, 0])
+        H = np.where(bus, 3.0, 2.0 + 0.4 * u[v, 3])
+        parts.append(boxes(np.c_[xy[v], z[v] + 0.3], np.c_[L, np.where(bus, 2.5, 1.95), H], yaw[v], sem_van, ids[v],
+                           REFLECTIVITY[OTHER_VEHICLE] * refl_jit[v]))
+    t = kind == 2
+    if np.any(t):
+        L = 6.0 + 4.0 * u[t, 0]
+        parts.append(boxes(np.c_[xy[t] - fwd[t] * 1.4, z[t] + 0.9], np.c_[L, np.full(t.sum(), 2.5), np.full(t.sum(), 2.8)],
+                           yaw[t], sem_truck, ids[t], REFLECTIVITY[TRUCK] * refl_jit[t]))
+        cab = np.c_[xy[t] + fwd[t] * (0.5 * L + 0.1)[:, None] - fwd[t] * 1.4 + fwd[t] * 1.0, z[t] + 0.4]
+        parts.append(boxes(cab, np.c_[np.full(t.sum(), 2.0), np.full(t.sum(), 2.4), np.full(t.sum(), 2.6)], yaw[t],
+                           sem_truck, ids[t], REFLECTIVITY[TRUCK] * refl_jit[t]))
+    return MeshBatch.concat(parts)
+
+
+def people(xy: NDArray[np.float64], z: NDArray[np.float64], u: NDArray[np.float64], ids: NDArray[np.uint16],
+           moving: bool) -> MeshBatch:
+    """Pedestrians: legs, torso and head as cylinders (1.55-1.95 m tall)."""
+    m = xy.shape[0]
+    if m == 0:
+        return MeshBatch.empty()
+    sem = MOVING_PERSON if moving else PERSON
+    h = 1.55 + 0.4 * u[:, 0]
+    r = REFLECTIVITY[PERSON] * (0.7 + 0.6 * u[:, 1])
+    legs = cylinders(np.c_[xy, z], np.full(m, 0.17), 0.47 * h, sem, ids, r)
+    torso = cylinders(np.c_[xy, z + 0.47 * h], np.full(m, 0.21 + 0.05 * u[:, 2]), 0.38 * h, sem, ids, r)
+    head = cylinders(np.c_[xy, z + 0.85 * h], np.full(m, 0.1), 0.15 * h, sem, ids, r)
+    return MeshBatch.concat([legs, torso, head])
