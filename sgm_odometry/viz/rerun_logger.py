@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from sgm_odometry.config import VizConfig
 from sgm_odometry.errors import RunError
 from sgm_odometry.labelmap import semantic_kitti
+from sgm_odometry.viz.playback import has_display
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +102,7 @@ def default_blueprint() -> rrb.Blueprint:
             ),
             column_shares=[3, 2],
         ),
-        rrb.TimePanel(state="collapsed", timeline=TIMELINE, fps=10.0),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE, fps=10.0, play_state="following"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
     )
@@ -222,8 +223,12 @@ class RerunLogger:
             raise RunError(f"{self.path_rrd.parent}: folder for the rerun recording does not exist; create the run directory first")
         rec = rr.RecordingStream(self.application_id, recording_id=uuid.uuid4())
         blueprint = default_blueprint()
+        spawn = self.spawn
+        if spawn and not has_display():
+            log.warning("no display (DISPLAY/WAYLAND_DISPLAY unset): not spawning a rerun viewer, recording to %s only", self.path_rrd)
+            spawn = False
         try:
-            if self.spawn:
+            if spawn:
                 rec.spawn(connect=False, default_blueprint=blueprint)
                 rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self.path_rrd)), default_blueprint=blueprint)
             else:
@@ -249,7 +254,10 @@ class RerunLogger:
         rec, self._rec = self._rec, None
         if rec is None:
             return
-        rec.flush()
+        try:
+            rec.flush()
+        except RuntimeError as err:  # a live viewer that went away must not lose the file
+            log.warning("rerun flush: %s", err)
         rec.disconnect()
         log.info("rerun recording written: %s (%d frames)", self.path_rrd, self._n_frames)
 

@@ -217,3 +217,13 @@ def test_viz_config_stage_is_strict() -> None:
         config_from_dict({"viz": {"max_points": 5}})
     with pytest.raises(ConfigError, match="viz.scan_every_n_frames"):
         config_from_dict({"viz": {"scan_every_n_frames": 0}})
+
+
+def test_spawn_without_display_records_to_file_only(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog) -> None:  # type: ignore[no-untyped-def]
+    for k in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(k, raising=False)
+    path = tmp_path / "spawn.rrd"
+    with caplog.at_level("WARNING"), RerunLogger(path, spawn=True) as logger:
+        logger.log_odometry_pose(0, pose(0))
+    assert "not spawning" in caplog.text
+    assert list(summarize_recording(path).frames) == [0]
