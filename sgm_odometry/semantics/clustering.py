@@ -18,6 +18,8 @@ cost a few ms per 120k-point scan (open3d DBSCAN: ~1 s).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
@@ -64,25 +66,28 @@ def voxel_keys(
     return keys, valid
 
 
-def unique_inverse_runs(keys: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """``np.unique(keys, return_inverse=True)`` computed on runs of equal consecutive keys.
+def unique_inverse_runs(
+    keys: NDArray[np.int64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """``np.unique(keys, return_index=True, return_inverse=True)`` computed on runs of equal consecutive keys.
 
-    LiDAR scans are stored in firing order, so consecutive points mostly share a voxel: sorting the run heads
+    LiDAR scans are stored in firing order, so consecutive points mostly share a cell: sorting the run heads
     only (about 8x fewer than the points on KITTI scans) gives the same result much faster. Correct for any order.
 
     Returns:
-        (V,) sorted unique keys and (N,) int64 index of each key in them.
+        (V,) sorted unique keys, (V,) int64 index of the first point with each key, and (N,) int64 index of
+        each point's key in the unique keys.
     """
     n = int(keys.shape[0])
     if n == 0:
-        return keys[:0].copy(), np.zeros(0, dtype=np.int64)
+        return keys[:0].copy(), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
     head = np.empty(n, dtype=bool)
     head[0] = True
     np.not_equal(keys[1:], keys[:-1], out=head[1:])
     starts = np.flatnonzero(head)
-    uniq, inv_runs = np.unique(keys[starts], return_inverse=True)
+    uniq, first_run, inv_runs = np.unique(keys[starts], return_index=True, return_inverse=True)
     lengths = np.diff(np.append(starts, n))
-    return uniq, np.repeat(inv_runs.reshape(-1).astype(np.int64, copy=False), lengths)
+    return uniq, starts[first_run], np.repeat(inv_runs.reshape(-1).astype(np.int64, copy=False), lengths)
 
 
 def voxel_components(sorted_unique_keys: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -112,32 +117,26 @@ def voxel_components(sorted_unique_keys: NDArray[np.int64]) -> NDArray[np.int64]
 
 def radius_components(
     xyz: NDArray[np.floating], class_idx: NDArray[np.integer], tolerance_m: NDArray[np.floating]
-) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-    """Cluster labels (N,) and validity (N,) by the ``radius`` method (see the module docstring)."""
+) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]:
+    """Cluster labels (N,), validity (N,) and cell representatives (V,) by the ``radius`` method."""
     from scipy.spatial import cKDTree
 
     cls = np.asarray(class_idx, dtype=np.int64)
     tol = np.asarray(tolerance_m, dtype=np.float32)
     scaled = np.asarray(xyz, dtype=np.float32) / tol[cls][:, None]  # tolerance = 1 in scaled units
     keys, valid = voxel_keys(scaled, cls, np.full(tol.shape, 0.5, dtype=np.float32))
-    n = int(keys.shape[0])
-    head = np.empty(n, dtype=bool)
-    head[0] = True
-    np.not_equal(keys[1:], keys[:-1], out=head[1:])
-    starts = np.flatnonzero(head)
-    uniq, first_run, inv_runs = np.unique(keys[starts], return_index=True, return_inverse=True)
-    inv = np.repeat(inv_runs.reshape(-1).astype(np.int64, copy=False), np.diff(np.append(starts, n)))
-    reps = scaled[starts[first_run]].astype(np.float64)  # first member point of each cell
+    uniq, first, inv = unique_inverse_runs(keys)
+    reps = scaled[first].astype(np.float64)  # first member point of each cell
     rep_cls = uniq >> (3 * _AXIS_BITS)
     if not valid.all():
-        reps[~valid[starts[first_run]]] = -1e15  # the overflow cell: far from everything (its points get -1)
+        reps[~valid[first]] = -1e15  # the overflow cell: far from everything (its points get -1)
     # Separate the classes in space so that one tree serves all (scaled coordinates are bounded by the key range).
     reps[:, 0] += rep_cls.astype(np.float64) * (4.0 * (MAX_VOXEL_INDEX + 2) * 0.5)
     pairs = cKDTree(reps).query_pairs(1.0, output_type="ndarray")
     v = int(uniq.shape[0])
     graph = coo_matrix((np.ones(pairs.shape[0], dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(v, v)).tocsr()
     _, labels = connected_components(graph, directed=False)
-    return labels.astype(np.int64, copy=False)[inv], valid
+    return labels.astype(np.int64, copy=False)[inv], valid, first
 
 
 def cluster_points(
@@ -145,7 +144,8 @@ def cluster_points(
     class_idx: NDArray[np.integer],
     tolerance_m: NDArray[np.floating],
     method: str = "radius",
-) -> NDArray[np.int64]:
+    return_representatives: bool = False,
+) -> Any:
     """Per-class Euclidean clustering of points (see the module docstring for the exact semantics).
 
     Args:
@@ -153,23 +153,31 @@ def cluster_points(
         class_idx: (N,) int class index per point, all >= 0 (filter unkept points before).
         tolerance_m: (C,) clustering tolerance [m] per class.
         method: ``radius`` (close to exact single linkage) or ``voxel`` (faster, merges nearby objects).
+        return_representatives: also return the (N,) bool mask of one point per occupied cell (cells of
+            ``tolerance/2`` for ``radius``, ``tolerance`` for ``voxel``): a density-independent subset.
 
     Returns:
-        (N,) int64 cluster label per point, 0..n_clusters-1; -1 for points whose voxel index would overflow
-        (coordinates beyond ``MAX_VOXEL_INDEX * tolerance``). Clusters never mix classes.
+        (N,) int64 cluster label per point, 0..n_clusters-1; -1 for points whose cell index would overflow
+        (coordinates beyond ``MAX_VOXEL_INDEX`` cells) or are not finite. Clusters never mix classes.
+        With ``return_representatives``: (labels, mask).
     """
     n = int(np.asarray(xyz).shape[0])
-    if n == 0:
-        return np.zeros(0, dtype=np.int64)
     if method not in ("radius", "voxel"):
         raise ValueError(f"unknown clustering method {method!r}; use 'radius' or 'voxel'")
+    if n == 0:
+        labels = np.zeros(0, dtype=np.int64)
+        return (labels, np.zeros(0, dtype=bool)) if return_representatives else labels
     with np.errstate(over="ignore", invalid="ignore"):  # huge/NaN coordinates are flagged invalid
         if method == "radius":
-            labels, valid = radius_components(xyz, class_idx, tolerance_m)
+            labels, valid, first = radius_components(xyz, class_idx, tolerance_m)
         else:
             keys, valid = voxel_keys(xyz, class_idx, tolerance_m)
-            uniq, inv = unique_inverse_runs(keys)
+            uniq, first, inv = unique_inverse_runs(keys)
             labels = voxel_components(uniq)[inv]
     if not valid.all():
         labels[~valid] = -1
-    return labels
+    if not return_representatives:
+        return labels
+    rep = np.zeros(n, dtype=bool)
+    rep[first] = True
+    return labels, rep & valid

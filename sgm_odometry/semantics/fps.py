@@ -1,11 +1,12 @@
 """Farthest point sampling (paper §IV-A: K = 128 points per instance), batched over instances.
 
-All instances of a scan are sampled together: one (M, C) array per coordinate, K - 1 vectorised steps.
-Instances with at most K points return all their points (cycled to K). Larger instances are first reduced to
-at most ``max_candidates`` points by an even stride through their points (a uniform subsample in point
-density), then sampled exactly by FPS from the point farthest from the centroid. With ``max_candidates`` >=
-4 K the samples cover the instance as true FPS does (the covering radius differs by less than the candidate
-spacing), at a fixed cost of K x M x max_candidates per scan instead of K x (all points).
+All instances of a scan are sampled together: one (3, M, C) array, K - 1 vectorised steps. Instances with at
+most K points return all their points (cycled to K). Larger instances are first reduced to at most
+``max_candidates`` candidates, then sampled exactly by FPS from the candidate farthest from the centroid.
+Candidates are the segment's ``n_preferred`` leading points (one point per occupied clustering cell: a
+density-independent cover that keeps isolated points and extremities, which FPS would pick first) and, in
+the remaining slots, an even stride through the other points. Cost: K x M x max_candidates per scan instead
+of K x (all points); measured against exact FPS in the issue-4 report.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ def segment_fps(
     counts: NDArray[np.integer],
     k: int,
     max_candidates: int = 512,
+    n_preferred: NDArray[np.integer] | None = None,
 ) -> NDArray[np.float32]:
     """K points per segment of ``points`` by farthest point sampling.
 
@@ -29,6 +31,7 @@ def segment_fps(
         counts: (M,) int number of points of each segment (>= 1).
         k: number of samples per segment.
         max_candidates: at most this many points of a segment enter FPS (>= k).
+        n_preferred: (M,) number of leading points of each segment to take as candidates first (default 0).
 
     Returns:
         (M, k, 3) float32 sampled points (same frame as ``points``). Deterministic.
@@ -54,13 +57,24 @@ def segment_fps(
         return out
 
     s, c = starts[big], counts[big]
+    pref = np.zeros(big.size, dtype=np.int64) if n_preferred is None else np.asarray(n_preferred, dtype=np.int64)[big]
+    pref = np.minimum(pref, c)
     n_cand = np.minimum(c, cap)
     width = int(n_cand.max())
     j = np.arange(width, dtype=np.int64)[None, :]
-    # Even stride through each segment; padding repeats candidate 0 (distance 0 once it is chosen: never re-picked
-    # before a real point with positive distance).
-    step = c.astype(np.float64) / n_cand
-    local = np.where(j < n_cand[:, None], np.floor(j * step[:, None]).astype(np.int64), 0)
+    # Slots j < min(pref, cap): preferred points (strided when there are more than cap); the other slots: an
+    # even stride through the non-preferred points. Padding (j >= n_cand) repeats candidate 0 (distance 0 once
+    # chosen: it never displaces a real point).
+    n_pref = np.minimum(pref, n_cand)
+    n_rest = n_cand - n_pref
+    step_pref = pref / np.maximum(n_pref, 1)
+    step_rest = (c - pref) / np.maximum(n_rest, 1)
+    local = np.where(
+        j < n_pref[:, None],
+        np.floor(j * step_pref[:, None]),
+        pref[:, None] + np.floor((j - n_pref[:, None]) * step_rest[:, None]),
+    ).astype(np.int64)
+    local = np.where(j < n_cand[:, None], local, 0)
     c3 = np.ascontiguousarray(np.take(pts, s[:, None] + local, axis=0).transpose(2, 0, 1))  # (3, B, W) candidates
     b = big.size
     rows = np.arange(b)

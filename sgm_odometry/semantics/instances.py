@@ -88,7 +88,7 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
     pts = np.take(pts4, kept_idx, axis=0)[:, :3]  # np.take on rows is ~15x faster than fancy indexing here
     cls = cls_all[kept_idx].astype(np.int64)
 
-    lab = cluster_points(pts, cls, tol, method=config.cluster_method)  # (n,) cluster per kept point, -1 = not clusterable
+    lab, is_rep = cluster_points(pts, cls, tol, method=config.cluster_method, return_representatives=True)
     n_clusters = int(lab.max()) + 1
     if n_clusters <= 0:
         return empty
@@ -105,15 +105,18 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
     big_ids = np.flatnonzero(big)
     big_ids = big_ids[np.argsort(cluster_cls[big_ids], kind="stable")]
     m = int(big_ids.size)
-    small_dtype = np.int16 if m < np.iinfo(np.int16).max else np.int64  # int16: numpy's radix sort
+    # sort key 2 * instance + (not a cell representative): instances contiguous, representatives first
+    small_dtype = np.int16 if 2 * m + 2 < np.iinfo(np.int16).max else np.int64  # int16: numpy's radix sort
     remap = np.full(n_clusters + 1, m, dtype=small_dtype)  # index -1 (overflow points) maps to m too
     remap[big_ids] = np.arange(m)
     inst = remap[lab]
     point_counts = counts[big_ids].astype(np.int64)
     n_members = int(point_counts.sum())
-    # Group member points by instance (each instance contiguous) for extents and FPS.
-    order = np.argsort(inst, kind="stable")[:n_members]
+    sort_key = inst * small_dtype(2)
+    sort_key += ~is_rep
+    order = np.argsort(sort_key, kind="stable")[:n_members]
     inst_sorted = inst[order].astype(np.int64)
+    n_reps = np.bincount(inst_sorted[is_rep[order]], minlength=m)
     pts_sorted = np.take(pts, order, axis=0)
     starts = np.zeros(m, dtype=np.int64)
     np.cumsum(point_counts[:-1], out=starts[1:])
@@ -121,7 +124,7 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
     p64 = pts_sorted.astype(np.float64)
     centroids = np.add.reduceat(p64, starts, axis=0) / point_counts[:, None]
     extents = (np.maximum.reduceat(p64, starts, axis=0) - np.minimum.reduceat(p64, starts, axis=0)).astype(np.float64)
-    fps = segment_fps(pts_sorted, starts, point_counts, k, max_candidates=config.fps_candidates)
+    fps = segment_fps(pts_sorted, starts, point_counts, k, max_candidates=config.fps_candidates, n_preferred=n_reps)
 
     rows_sorted = kept_idx[order]
     gt_ids = _majority_instance_ids(scan, rows_sorted, inst_sorted, m)

@@ -54,3 +54,15 @@ def test_duplicate_points_and_empty_input():
     out = segment_fps(dup, np.array([0]), np.array([1000]), 128)
     assert out.shape == (1, 128, 3) and np.all(out == 1.0)
     assert segment_fps(np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int), 128).shape == (0, 128, 3)
+
+
+def test_preferred_points_are_candidates_even_when_capped():
+    rng = np.random.default_rng(2)
+    outliers = np.array([[30, 0, 0], [-30, 0, 0], [0, 30, 0], [0, -30, 0], [0, 0, 30]], dtype=np.float32)
+    blob = rng.normal(0, 1, (20000, 3)).astype(np.float32)
+    pts = np.concatenate([outliers, blob])
+    with_pref = segment_fps(pts, np.array([0]), np.array([len(pts)]), 16, max_candidates=64, n_preferred=np.array([5]))[0]
+    assert {tuple(o) for o in outliers} <= {tuple(r) for r in with_pref}
+    # without the hint a 64-point stride through 20005 points sees at most the first outlier
+    plain = segment_fps(pts, np.array([0]), np.array([len(pts)]), 16, max_candidates=64)[0]
+    assert len({tuple(o) for o in outliers} & {tuple(r) for r in plain}) <= 1
