@@ -61,8 +61,7 @@ def structured_scene(
         y = side * W / 2
         parts.append(_plane(rng, (-L / 2, y, 0), (1, 0, 0), (0, 0, 1), int(8000 * d), L, 8.0))
         for xr in rng.uniform(-L / 2 + 5, L / 2 - 5, 3):
-            parts.append(_plane(rng, (xr, y - side * 3.0, 0), (0, 1, 0), (0, 0, 1), int(800 * d), 3.0, 8.0)
-                         * np.array([1, 1, 1]))
+            parts.append(_plane(rng, (xr, y - side * 3.0, 0), (0, 1, 0), (0, 0, 1), int(800 * d), 3.0, 8.0))
     cents = []
     for _ in range(n_boxes):
         c = (rng.uniform(-L / 2 + 3, L / 2 - 3), rng.uniform(-W / 2 + 4, W / 2 - 4), 0.0)
