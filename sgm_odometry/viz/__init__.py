@@ -7,14 +7,31 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from sgm_odometry.viz.protocol import FrameLogger, NullLogger
 
 if TYPE_CHECKING:
+    from sgm_odometry.config import VizConfig
     from sgm_odometry.viz.rerun_logger import RerunLogger
 
-__all__ = ["FrameLogger", "NullLogger", "RerunLogger"]
+__all__ = ["FrameLogger", "NullLogger", "RerunLogger", "make_logger"]
+
+
+def make_logger(
+    path_rrd: Path | str | None,
+    config: VizConfig | None = None,
+    recording_name: str | None = None,
+    spawn: bool = False,
+) -> FrameLogger:
+    """A :class:`RerunLogger` writing ``path_rrd``, or a :class:`NullLogger` when ``path_rrd`` is None
+    (``--no-rerun``; rerun is then never imported). Nothing is written until the first logged item."""
+    if path_rrd is None:
+        return NullLogger()
+    from sgm_odometry.viz.rerun_logger import RerunLogger
+
+    return RerunLogger(path_rrd, config=config, recording_name=recording_name, spawn=spawn)
 
 
 def __getattr__(name: str) -> Any:

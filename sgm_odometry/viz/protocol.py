@@ -105,7 +105,8 @@ class FrameLogger(Protocol):
 
     def log_scalars(self, frame_index: int, values: Mapping[str, float]) -> None:
         """Per-frame figures, e.g. ``{"instances": 23, "matches": 17, "total_ms": 41.2}``. Names ending in
-        ``_ms`` or ``_s`` are times; the others are counts or ratios. Non-finite values are skipped."""
+        ``_ms`` or ``_s`` are times; the others are counts or ratios; ``/`` groups names (``time/icp_ms``).
+        Non-finite values are skipped."""
         ...
 
     def log_event(self, frame_index: int, message: str, level: LogLevel = "INFO") -> None:

@@ -486,7 +486,8 @@ class RerunLogger:
                 raise ValueError(f"scalar {name!r} is not a number: {value!r}") from None
             if not np.isfinite(v):
                 continue
-            safe = _SAFE_NAME.sub("_", str(name)).strip("_") or "value"
+            parts = [_SAFE_NAME.sub("_", part).strip("_") for part in str(name).split("/")]
+            safe = "/".join(p for p in parts if p) or "value"
             root = STATS_TIMES if safe.endswith(("_ms", "_s")) else STATS_COUNTS
             rec.log(f"{root}/{safe}", rr.Scalars(v))
 

@@ -227,3 +227,16 @@ def test_spawn_without_display_records_to_file_only(tmp_path: Path, monkeypatch:
         logger.log_odometry_pose(0, pose(0))
     assert "not spawning" in caplog.text
     assert list(summarize_recording(path).frames) == [0]
+
+
+def test_make_logger_and_grouped_scalar_names(tmp_path: Path) -> None:
+    from sgm_odometry.viz import make_logger
+
+    assert isinstance(make_logger(None), NullLogger)
+    path = tmp_path / "m.rrd"
+    logger = make_logger(path, VizConfig(), recording_name="x")
+    assert isinstance(logger, RerunLogger) and not path.exists()
+    logger.log_scalars(0, {"time/icp_ms": 3.0, "count/instances": 7, "weird name!": 1})
+    logger.close()
+    ents = set(summarize_recording(path).entities)
+    assert {"/stats/times/time/icp_ms", "/stats/counts/count/instances", "/stats/counts/weird_name"} <= ents
