@@ -92,6 +92,14 @@ def test_scan_in_lidar_frame_downsampled_with_train_ids(synthetic_rrd: Path) -> 
     assert [f for f, _ in temporal] == [0, 1, 2, 3, 4]
     for f, v in temporal:
         np.testing.assert_allclose(np.asarray(v).reshape(3), pose(f)[:3, 3], atol=1e-5)
+    from scipy.spatial.transform import Rotation
+
+    quats = [(f, v) for f, v in _rows(synthetic_rrd, "/world/ego", "Transform3D:quaternion") if f is not None]
+    for f, q in quats:
+        R = Rotation.from_quat(np.asarray(q).reshape(4)).as_matrix()
+        np.testing.assert_allclose(R, pose(f)[:3, :3], atol=1e-6)
+    relation = _rows(synthetic_rrd, "/world/ego", "Transform3D:relation")
+    assert relation and all(v == [1] for f, v in relation if f is not None)  # 1 = ParentFromChild
 
 
 def test_annotation_context_has_semantic_kitti_train_classes(synthetic_rrd: Path) -> None:
@@ -240,3 +248,27 @@ def test_make_logger_and_grouped_scalar_names(tmp_path: Path) -> None:
     logger.close()
     ents = set(summarize_recording(path).entities)
     assert {"/stats/times/time/icp_ms", "/stats/counts/count/instances", "/stats/counts/weird_name"} <= ents
+
+
+def test_rerun_cli_verifies_the_recording(synthetic_rrd: Path) -> None:
+    """`rerun rrd verify` (the SDK's own checker) loads and interprets every chunk of the file."""
+    from sgm_odometry.viz.playback import rerun_executable
+
+    res = subprocess.run(
+        [str(rerun_executable()), "rrd", "verify", str(synthetic_rrd)], capture_output=True, text=True, timeout=60
+    )
+    assert res.returncode == 0, res.stderr
+    assert "1 file verified without error" in res.stdout + res.stderr
+
+
+def test_quaternion_of_rotation_matches_scipy_including_half_turns() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from sgm_odometry.viz.rerun_logger import _quat_xyzw
+
+    rots = list(Rotation.random(50, random_state=3).as_matrix())
+    rots += [np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0]), np.eye(3)]
+    for R in rots:
+        q = _quat_xyzw(R)
+        ref = Rotation.from_matrix(R).as_quat()
+        assert min(np.abs(q - ref).max(), np.abs(q + ref).max()) < 1e-9
