@@ -123,16 +123,17 @@ def radius_components(
 
     cls = np.asarray(class_idx, dtype=np.int64)
     tol = np.asarray(tolerance_m, dtype=np.float32)
-    scaled = np.asarray(xyz, dtype=np.float32) / tol[cls][:, None]  # tolerance = 1 in scaled units
-    keys, valid = voxel_keys(scaled, cls, np.full(tol.shape, 0.5, dtype=np.float32))
+    # cells of tol/2: voxel_keys divides by the voxel size, so pass tol/2 and scale only the V representatives
+    keys, valid = voxel_keys(xyz, cls, tol * np.float32(0.5))
     uniq, first, inv = unique_inverse_runs(keys)
-    reps = scaled[first].astype(np.float64)  # first member point of each cell
+    inv_tol = 1.0 / tol.astype(np.float64)
+    reps = np.take(xyz, first, axis=0).astype(np.float64) * inv_tol[cls[first]][:, None]  # tolerance = 1 in these units
     rep_cls = uniq >> (3 * _AXIS_BITS)
     if not valid.all():
         reps[~valid[first]] = -1e15  # the overflow cell: far from everything (its points get -1)
     # Separate the classes in space so that one tree serves all (scaled coordinates are bounded by the key range).
     reps[:, 0] += rep_cls.astype(np.float64) * (4.0 * (MAX_VOXEL_INDEX + 2) * 0.5)
-    pairs = cKDTree(reps).query_pairs(1.0, output_type="ndarray")
+    pairs = cKDTree(reps, balanced_tree=False).query_pairs(1.0, output_type="ndarray")  # unbalanced: 2x faster build
     v = int(uniq.shape[0])
     graph = coo_matrix((np.ones(pairs.shape[0], dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(v, v)).tocsr()
     _, labels = connected_components(graph, directed=False)

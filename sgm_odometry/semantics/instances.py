@@ -77,7 +77,8 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
         return empty
 
     pts4 = scan.points
-    cls_all = raw_to_class_lut(names)[scan.semantic_raw]
+    sem = scan.semantic_raw if scan.semantic_raw.dtype == np.uint16 else np.asarray(scan.semantic_raw, np.int64) & 0xFFFF
+    cls_all = raw_to_class_lut(names)[sem]
     x, y, z = pts4[:, 0], pts4[:, 1], pts4[:, 2]
     with np.errstate(over="ignore", invalid="ignore"):  # huge/NaN/inf rows compare False below: left out
         r2 = x * x + y * y + z * z
@@ -139,6 +140,7 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
         gt_instance_ids=gt_ids,
         frame_index=scan.frame_index,
     )
+    log.debug("frame %d: %d instances from %d of %d points", scan.frame_index, m, n_members, n_all)
     return Extraction(instances, assignment)
 
 

@@ -107,3 +107,12 @@ def test_config_is_strict():
     ).semantics
     with pytest.raises(ConfigError, match="max_range_m"):
         extract_instances(make_scan(street_parts(np.random.default_rng(0))), cfg)
+
+
+def test_full_uint32_labels_are_accepted_as_semantic_ids():
+    from dataclasses import replace
+
+    scan = make_scan(street_parts(np.random.default_rng(0)))
+    full = replace(scan, semantic_raw=(scan.instance_id.astype(np.uint32) << 16) | scan.semantic_raw)
+    a, b = extract_instances(scan, CFG), extract_instances(full, CFG)
+    np.testing.assert_array_equal(a.centroids_m, b.centroids_m)
