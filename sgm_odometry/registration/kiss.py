@@ -63,7 +63,9 @@ class KissEstimate:
 
     Attributes:
         T_world_lidar: (4, 4) KISS-ICP's estimate (the prediction when ``registered`` is False).
-        T_prediction: (4, 4) constant-velocity prediction ``last_pose @ last_delta`` used as initial guess.
+        T_prediction: (4, 4) constant-velocity prediction ``last_pose @ last_delta`` (the motion model; the
+            adaptive threshold is updated with ``inv(T_prediction) @ T`` at commit, as in KISS-ICP).
+        T_initial_guess: (4, 4) where ICP started: ``T_prediction`` unless the caller gave another guess.
         frame_downsample: (K, 3) float64 deskewed scan at voxel_size/2, LiDAR frame (what enters the map).
         source: (S, 3) float64 points used for registration (voxel_size*1.5), LiDAR frame.
         threshold_m: adaptive correspondence threshold sigma at this frame [m].
@@ -72,6 +74,7 @@ class KissEstimate:
 
     T_world_lidar: Array
     T_prediction: Array
+    T_initial_guess: Array
     frame_downsample: Array
     source: Array
     threshold_m: float
@@ -159,43 +162,56 @@ class KissOdometry:
                     log.warning("KISS-ICP: per-point timestamps are constant or non-finite; deskew skipped")
         return xyz, ts
 
-    def _prepare(self, points, timestamps, run_icp: bool) -> KissEstimate:
+    def _prepare(self, points, timestamps, run_icp: bool, initial_guess: Array | None = None) -> KissEstimate:
         k = self._kiss
         xyz, ts = self._frame(points, timestamps)
         pred = np.asarray(k.last_pose @ k.last_delta, dtype=np.float64)
+        guess = pred
+        if initial_guess is not None:
+            guess = np.asarray(initial_guess, dtype=np.float64)
+            if guess.shape != (4, 4) or not np.isfinite(guess).all():
+                raise RegistrationError(f"KISS-ICP initial_guess must be a finite (4, 4) transform, got {guess.shape}")
         sigma = float(k.adaptive_threshold.get_threshold())
         if xyz.shape[0] == 0:
             empty = np.zeros((0, 3))
-            return KissEstimate(pred, pred, empty, empty, sigma, False)
+            return KissEstimate(guess, pred, guess, empty, empty, sigma, False)
         frame = k.preprocessor.preprocess(xyz, ts, k.last_delta)
         source, frame_downsample = k.voxelize(frame)
         source = np.asarray(source, dtype=np.float64).reshape(-1, 3)
         frame_downsample = np.asarray(frame_downsample, dtype=np.float64).reshape(-1, 3)
-        T = pred
+        T = guess
         registered = False
         if run_icp and source.shape[0] > 0:
             T = np.asarray(
                 k.registration.align_points_to_map(
                     points=source,
                     voxel_map=k.local_map,
-                    initial_guess=pred,
+                    initial_guess=guess,
                     max_correspondance_distance=3 * sigma,
                     kernel=sigma,
                 ),
                 dtype=np.float64,
             )
             registered = True
-        return KissEstimate(T, pred, frame_downsample, source, sigma, registered)
+        return KissEstimate(T, pred, guess, frame_downsample, source, sigma, registered)
 
-    def estimate(self, points: NDArray[np.floating], timestamps: NDArray[np.floating] | None = None) -> KissEstimate:
+    def estimate(
+        self,
+        points: NDArray[np.floating],
+        timestamps: NDArray[np.floating] | None = None,
+        initial_guess: Array | None = None,
+    ) -> KissEstimate:
         """KISS-ICP's estimate for a new scan without changing any state (a pending frame is committed first).
 
         Args:
             points: (N, 3+) scan [m] in its LiDAR frame.
             timestamps: (N,) per-point times (used only with ``deskew``; constant ones are ignored).
+            initial_guess: (4, 4) ``T_world_lidar`` to start scan-to-map ICP from (e.g. the previous pose times
+                an instance-based ``T_prev_curr``); default the constant-velocity prediction. The
+                correspondence threshold stays KISS-ICP's adaptive one.
         """
         self.flush()
-        return self._prepare(points, timestamps, run_icp=True)
+        return self._prepare(points, timestamps, run_icp=True, initial_guess=initial_guess)
 
     def commit(self, estimate: KissEstimate, T_world_lidar: Array | None = None) -> None:
         """Run KISS-ICP's update step for ``estimate`` at ``T_world_lidar`` (default: the estimate's own pose).
@@ -224,17 +240,23 @@ class KissOdometry:
             pending, self._pending = self._pending, None
             self.commit(pending)
 
-    def register(self, points: NDArray[np.floating], timestamps: NDArray[np.floating] | None = None) -> Array:
+    def register(
+        self,
+        points: NDArray[np.floating],
+        timestamps: NDArray[np.floating] | None = None,
+        initial_guess: Array | None = None,
+    ) -> Array:
         """Plain KISS-ICP step: estimate ``T_world_lidar`` of a new scan; the frame stays pending.
 
         The pending frame is committed at this estimate on the next :meth:`register` / :meth:`flush` (same
-        result as ``KissICP.register_frame``), or at another pose by :meth:`correct`.
+        result as ``KissICP.register_frame``), or at another pose by :meth:`correct`. ``initial_guess`` as in
+        :meth:`estimate`.
 
         Returns:
             (4, 4) float64 ``T_world_lidar`` of the scan.
         """
         self.flush()
-        self._pending = self._prepare(points, timestamps, run_icp=True)
+        self._pending = self._prepare(points, timestamps, run_icp=True, initial_guess=initial_guess)
         return self._pending.T_world_lidar.copy()
 
     def correct(

@@ -123,3 +123,25 @@ def test_empty_scan_keeps_prediction(sequence):
     pred = odo.predict()
     T = odo.register(np.zeros((0, 4), dtype=np.float32))
     np.testing.assert_allclose(T, pred)
+
+
+def test_initial_guess_rescues_a_motion_model_break(sequence):
+    """A sudden jump (here: a frame skipped, 2 m instead of 1 m, while turning) that the constant-velocity
+    prediction misses by more than the adaptive threshold allows; an external guess close to the truth (e.g.
+    from instances) lets scan-to-map ICP converge."""
+    scans, gt = sequence
+    odo = KissOdometry(CFG)
+    for i in range(6):
+        odo.register(scans[i])
+    plain = odo.estimate(scans[9])  # from the motion model: stuck about 2.5 m off
+    assert _err(plain.T_world_lidar, gt[9])[0] > 1.0
+    guess = gt[9] @ se3(yaw_deg=0.5, t=(0.3, -0.2, 0.0))  # off by 0.36 m / 0.5 deg
+    est = odo.estimate(scans[9], initial_guess=guess)
+    np.testing.assert_allclose(est.T_initial_guess, guess)
+    assert not np.allclose(est.T_prediction, guess)
+    t_err, r_err = _err(est.T_world_lidar, gt[9])
+    assert t_err < 0.05 and r_err < 0.2
+    odo.commit(est)
+    np.testing.assert_allclose(odo.T_world_lidar, est.T_world_lidar)
+    with pytest.raises(RegistrationError):
+        odo.estimate(scans[10], initial_guess=np.eye(3))
