@@ -40,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
         raise SimulationError(f"--frames must be positive, got {args.frames}")
     check_output(args.out, args.sequence, args.overwrite)  # fail before any work
     route = make_route(args.route, args.poses, frames=args.frames, seed=args.seed)
-    sim = LidarSimulator(route, seed=args.seed, settings=SimSettings.from_config(cfg.simulation))
+    sim = LidarSimulator(route, seed=args.seed, settings=SimSettings.from_config(getattr(cfg, "simulation", None)))
     t0 = time.perf_counter()
     with tqdm(total=len(route), unit="scan", desc=f"simulate {route.name} -> {args.sequence}") as bar:
         seq_dir = write_sequence(sim, args.out, args.sequence, overwrite=args.overwrite, progress=bar.update)

@@ -136,5 +136,5 @@ def intensity_from_reflectivity(
 ) -> NDArray[np.float32]:
     """KITTI-like intensity in [0, 1], quantised to 0.01: material reflectivity, mild incidence falloff, noise."""
     n = reflectivity.shape[0]
-    val = reflectivity * (0.6 + 0.4 * np.clip(cos_incidence, 0.0, 1.0)) + rng.normal(0.0, 0.05, n).astype(np.float32)
+    val = reflectivity * (0.85 + 0.25 * np.clip(cos_incidence, 0.0, 1.0)) + rng.normal(0.0, 0.05, n).astype(np.float32)
     return np.round(np.clip(val, 0.0, 0.99), 2).astype(np.float32)

@@ -168,10 +168,10 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
     urb = value_noise(xy, 320.0, seed, 1)
     urb = np.clip((urb - 0.2) / 0.6, 0.0, 1.0)
     wobble = value_noise(xy, 90.0, seed, 2)
-    road_half = np.where(urb > 0.62, 4.2, np.where(urb > 0.33, 3.7, 3.1)) + 0.8 * wobble
-    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.25, 0.5)
+    road_half = np.where(urb > 0.62, 3.7, np.where(urb > 0.33, 3.3, 3.0)) + 0.6 * wobble
+    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.45, 0.65)
     parking = np.where(parking_on & (urb > 0.33), 2.3, 0.0)
-    sidewalk = np.where(urb > 0.62, 3.2, np.where(urb > 0.33, 1.8, 0.0)) + 0.8 * wobble * (urb > 0.33)
+    sidewalk = np.where(urb > 0.62, 3.6, np.where(urb > 0.33, 2.6, 0.0)) + 0.8 * wobble * (urb > 0.33)
     return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, cKDTree(xy))
 
 
@@ -205,8 +205,8 @@ LAYERS: tuple[Layer, ...] = (
     Layer("house", 12, 9.0, 14.0, "side", (3.0, 10.0), (0.0, 0.85, 0.0), snap_m=4.5),
     Layer("farm", 13, 25.0, 60.0, "side", (12.0, 45.0), (0.12, 0.0, 0.0)),
     Layer("fence", 14, 6.0, 9.0, "side", (0.0, 3.0), (0.25, 0.55, 0.05), snap_m=0.5),
-    Layer("hedge", 15, 5.0, 6.0, "side", (0.5, 3.5), (0.4, 0.8, 0.3), snap_m=1.8),
-    Layer("street_tree", 16, 5.0, 7.0, "park", (0.0, 3.0), (0.0, 0.8, 0.85), snap_m=0.7),
+    Layer("hedge", 15, 4.0, 5.0, "side", (0.3, 3.5), (0.5, 0.9, 0.45), snap_m=1.0),
+    Layer("street_tree", 16, 4.0, 6.5, "park", (0.0, 3.0), (0.0, 0.9, 0.9), snap_m=0.7),
     Layer("treeline", 27, 4.0, 4.5, "side", (1.5, 7.0), (0.75, 0.2, 0.0)),
     Layer("garden_tree", 17, 5.0, 5.0, "side", (1.0, 60.0), (0.0, 0.5, 0.15)),
     Layer("wood", 18, 4.5, 4.2, "side", (3.0, 120.0), (0.75, 0.4, 0.0)),
@@ -432,9 +432,11 @@ class World:
             length, h, w = 4 + 7 * u[:, 0], 1.1 + 1.1 * u[:, 1], 0.8 + 0.6 * u[:, 2]
             return boxes(np.c_[p.xy, z_t], np.c_[length, w, h], p.yaw, VEGETATION, self._sid(ids), REFLECTIVITY[VEGETATION] * refl_jit)
         if name in ("street_tree", "garden_tree", "wood", "treeline"):
-            trunk_h = 1.8 + 2.2 * u[:, 0]
-            trunk_r = 0.12 + 0.22 * u[:, 1]
-            crown_r = 1.6 + 2.6 * u[:, 2]
+            trunk_h = 1.3 + 1.7 * u[:, 0]
+            trunk_r = 0.1 + 0.15 * u[:, 1]
+            crown_r = 2.0 + 2.8 * u[:, 2]
+            if name == "street_tree":  # crowns may overhang the road, but only well above a car's roof
+                trunk_h, crown_r = 3.2 + 1.5 * u[:, 0], 1.8 + 1.6 * u[:, 2]
             crown_h = crown_r * (0.8 + 0.6 * u[:, 3])
             base = np.c_[p.xy, z_t - 0.1]
             tr = cylinders(base, trunk_r, trunk_h + 0.5 * crown_h + 0.1, TRUNK, self._sid(ids), REFLECTIVITY[TRUNK] * refl_jit)
@@ -564,7 +566,7 @@ def vehicles(xy: NDArray[np.float64], z: NDArray[np.float64], yaw: NDArray[np.fl
     m = xy.shape[0]
     if m == 0:
         return MeshBatch.empty()
-    kind = np.where(u[:, 4] < 0.92, 0, np.where(u[:, 4] < 0.96, 1, 2))  # 0 car, 1 other-vehicle, 2 truck
+    kind = np.where(u[:, 4] < 0.94, 0, np.where(u[:, 4] < 0.975, 1, 2))  # 0 car, 1 other-vehicle, 2 truck
     fwd = np.c_[np.cos(yaw), np.sin(yaw)]
     sem_car, sem_van, sem_truck = (MOVING_CAR, MOVING_OTHER_VEHICLE, MOVING_TRUCK) if moving else (CAR, OTHER_VEHICLE, TRUCK)
     parts = []

@@ -1,0 +1,207 @@
+"""``sgm-odometry bench sim-realism``: simulated vs real SemanticKITTI scans, side by side (issue 3).
+
+Real frames: the labelled scans in ``../shared/data/real`` (seq 07 frames 0-3, seq 00 frames 0, 1, 2, 52,
+4501). Simulated: ``--frames`` scans spread evenly over a route (default: the demo route), plus a speed run
+over consecutive frames (ray casting + labels, no disk, tile generation included).
+
+Figures: points per scan, ring count (rings found from the azimuth wrap, the way the scans are stored),
+per-class and grouped point fractions vs the ``content`` table of semantic-kitti.yaml, range median /
+share beyond 50 m / maximum, instances per class per scan (sgm_odometry.semantics.extract_instances with
+the default semantics config), generation speed.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from sgm_odometry.cli.common import add_config_option, add_json_option, load_config_arg, write_json
+
+GROUPS: dict[str, tuple[int, ...]] = {
+    "ground": (40, 44, 48, 49, 60, 72),
+    "structure": (50, 51, 52),
+    "vegetation+trunk": (70, 71),
+    "vehicles": (10, 11, 13, 15, 16, 18, 20, 252, 256, 257, 258, 259),
+    "poles+signs": (80, 81),
+}
+# targets of issue 3: relative tolerance on the grouped content (poles+signs: factor 3)
+TOLERANCE = {"ground": ("rel", 0.5), "structure": ("rel", 0.5), "vegetation+trunk": ("rel", 0.5), "vehicles": ("rel", 0.5),
+             "poles+signs": ("factor", 3.0)}
+
+REAL_FRAMES = [
+    ("07", 0, "segnet4d/demo_data/velodyne/000000.bin", "segnet4d/demo_data/labels/000000.label"),
+    ("07", 1, "segnet4d/demo_data/velodyne/000001.bin", "segnet4d/demo_data/labels/000001.label"),
+    ("07", 2, "segnet4d/demo_data/velodyne/000002.bin", "segnet4d/demo_data/labels/000002.label"),
+    ("07", 3, "segnet4d/demo_data/velodyne/000003.bin", "segnet4d/demo_data/labels/000003.label"),
+    ("00", 0, "patchworkpp/data/000000.bin", "semkitti_visualizer/src/example/label/000000.label"),
+    ("00", 1, "patchworkpp/data/000001.bin", "semkitti_visualizer/src/example/label/000001.label"),
+    ("00", 2, "patchworkpp/data/000002.bin", "semkitti_visualizer/src/example/label/000002.label"),
+    ("00", 52, "sglc/demo_data/positive/000052.bin", "sglc/demo_data/positive/000052.label"),
+    ("00", 4501, "sglc/demo_data/positive/004501.bin", "sglc/demo_data/positive/004501.label"),
+]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--frames", type=int, default=40, metavar="N", help="simulated scans spread over the route (default 40)")
+    p.add_argument("--route", default="demo", metavar="NAME", help="built-in route (default demo)")
+    p.add_argument("--poses", type=Path, default=None, metavar="FILE", help="follow a KITTI pose file instead of --route")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--speed-frames", type=int, default=30, metavar="N", help="consecutive frames timed for scans/s")
+    p.add_argument("--real", type=Path, default=None, metavar="DIR",
+                   help="real data folder (default: <repo>/../shared/data/real)")
+    add_config_option(p)
+    add_json_option(p)
+
+
+def _rings(points: Any) -> int:
+    import numpy as np
+
+    az = np.arctan2(points[:, 1], points[:, 0])
+    starts = (az[:-1] < 0) & (az[1:] >= 0) & (np.diff(az) < np.pi / 2)
+    return int(np.count_nonzero(starts) + 1)
+
+
+def _stats(scan: Any, sem_cfg: Any, extract: Any) -> dict[str, Any]:
+    import numpy as np
+
+    from sgm_odometry.labelmap import semantic_kitti
+
+    lm = semantic_kitti()
+    pts = scan.points
+    r = np.linalg.norm(pts[:, :3], axis=1)
+    raw = scan.semantic_raw.astype(np.int64)
+    n = max(len(raw), 1)
+    train = lm.to_train(raw)
+    per_class = {lm.train_names[int(t)]: float(c) / n for t, c in zip(*np.unique(train, return_counts=True))}
+    groups = {g: float(np.isin(raw, ids).sum()) / n for g, ids in GROUPS.items()}
+    out: dict[str, Any] = {
+        "points": int(len(pts)), "rings": _rings(pts), "range_median_m": float(np.median(r)),
+        "pct_beyond_50m": 100.0 * float(np.mean(r > 50.0)), "range_max_m": float(r.max()),
+        "intensity_mean": float(pts[:, 3].mean()), "class_fractions": per_class, "group_fractions": groups,
+    }
+    if extract is not None:
+        inst = extract(scan, sem_cfg)
+        counts = np.bincount(inst.class_ids, minlength=len(inst.class_names)) if len(inst) else np.zeros(len(inst.class_names), int)
+        out["instances"] = {name: int(c) for name, c in zip(inst.class_names, counts)}
+        out["instances_total"] = int(len(inst))
+    return out
+
+
+def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    import numpy as np
+
+    def agg(vals: list[float]) -> dict[str, float]:
+        a = np.asarray(vals, dtype=float)
+        return {"mean": float(a.mean()), "min": float(a.min()), "max": float(a.max())}
+
+    s: dict[str, Any] = {k: agg([r[k] for r in rows]) for k in ("points", "rings", "range_median_m", "pct_beyond_50m",
+                                                              "range_max_m", "intensity_mean")}
+    s["group_fractions"] = {g: agg([r["group_fractions"][g] for r in rows]) for g in GROUPS}
+    names = sorted({k for r in rows for k in r["class_fractions"]})
+    s["class_fractions"] = {k: agg([r["class_fractions"].get(k, 0.0) for r in rows]) for k in names}
+    if "instances" in rows[0]:
+        cls = list(rows[0]["instances"])
+        s["instances"] = {k: agg([r["instances"][k] for r in rows]) for k in cls}
+        s["instances_total"] = agg([r["instances_total"] for r in rows])
+    return s
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from sgm_odometry.errors import SimulationError
+    from sgm_odometry.io.pointcloud import decode_labels, read_bin, read_label
+    from sgm_odometry.labelmap import semantic_kitti
+    from sgm_odometry.simulation import LidarSimulator, SimSettings, make_route
+    from sgm_odometry.types import Scan
+
+    cfg = load_config_arg(args)
+    if args.frames <= 0 or args.speed_frames <= 0:
+        raise SimulationError("--frames and --speed-frames must be positive")
+    try:
+        from sgm_odometry.semantics import extract_instances
+    except ImportError:  # the instances issue has not landed: leave the column out
+        extract_instances = None
+    real_dir = args.real or (Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real")
+    real_rows = []
+    for seq, frame, b, lab in REAL_FRAMES:
+        if not (real_dir / b).is_file():
+            continue
+        sem, inst = decode_labels(read_label(real_dir / lab))
+        scan = Scan(frame_index=frame, points=read_bin(real_dir / b), semantic_raw=sem, instance_id=inst)
+        real_rows.append(_stats(scan, cfg.semantics, extract_instances))
+    route = make_route(None if args.poses else args.route, args.poses, seed=args.seed)
+    settings = SimSettings.from_config(getattr(cfg, "simulation", None))
+    sim = LidarSimulator(route, seed=args.seed, settings=settings)
+    n = min(args.frames, len(route))
+    picks = np.unique(np.linspace(0, len(route) - 1, n).round().astype(int))
+    sim_rows = []
+    for i in picks:
+        f = sim.simulate(int(i))
+        scan = Scan(frame_index=int(i), points=f.points, semantic_raw=f.semantic_raw, instance_id=f.instance_id)
+        sim_rows.append(_stats(scan, cfg.semantics, extract_instances))
+    # speed: a fresh simulator over consecutive frames (tile generation and scene builds included)
+    sim2 = LidarSimulator(route, seed=args.seed, settings=settings)
+    start = min(len(route) // 3, max(len(route) - args.speed_frames - 1, 0))
+    t0 = time.perf_counter()
+    sim2.simulate(start)
+    first_s = time.perf_counter() - t0
+    k = min(args.speed_frames, len(route) - start - 1)
+    t0 = time.perf_counter()
+    for i in range(start + 1, start + 1 + k):
+        sim2.simulate(i)
+    per_scan = (time.perf_counter() - t0) / max(k, 1)
+
+    lm = semantic_kitti()
+    content = {g: float(sum(lm.content.get(i, 0.0) for i in ids)) for g, ids in GROUPS.items()}
+    real = _summary(real_rows) if real_rows else None
+    simu = _summary(sim_rows)
+    verdict = {}
+    for g, (kind, tol) in TOLERANCE.items():
+        v, c = simu["group_fractions"][g]["mean"], content[g]
+        verdict[g] = bool(abs(v - c) <= tol * c) if kind == "rel" else bool(c / tol <= v <= c * tol)
+    pts = simu["points"]["mean"]
+    verdict["points_115k_130k"] = bool(115_000 <= pts <= 130_000)
+    verdict["rings_64"] = bool(simu["rings"]["min"] == 64 and simu["rings"]["max"] == 64)
+    verdict["speed_10_scans_per_s"] = bool(1.0 / per_scan >= 10.0)
+
+    def cell(s: dict[str, Any] | None, key: str, fmt: str, sub: str | None = None) -> str:
+        if s is None:
+            return "-"
+        d = s[key] if sub is None else s[key].get(sub)
+        if d is None:
+            return "-"
+        return f"{d['mean']:{fmt}} [{d['min']:{fmt}}..{d['max']:{fmt}}]"
+
+    print(f"sim-realism: real = {len(real_rows)} labelled SemanticKITTI scans ({real_dir}); "
+          f"sim = {len(sim_rows)} scans over route {route.name!r} ({len(route)} frames), seed {args.seed}")
+    print(f"{'figure':28s} {'real mean [min..max]':34s} {'sim mean [min..max]':34s} {'content':>8s}  ok")
+    rows = [("points/scan", "points", ".0f", None), ("rings", "rings", ".0f", None),
+            ("range median [m]", "range_median_m", ".1f", None), ("% points > 50 m", "pct_beyond_50m", ".2f", None),
+            ("range max [m]", "range_max_m", ".1f", None), ("intensity mean", "intensity_mean", ".3f", None)]
+    for label, key, fmt, sub in rows:
+        ok = {"points": verdict["points_115k_130k"], "rings": verdict["rings_64"]}.get(key)
+        print(f"{label:28s} {cell(real, key, fmt):34s} {cell(simu, key, fmt):34s} {'':>8s}  {'' if ok is None else ('yes' if ok else 'NO')}")
+    for g in GROUPS:
+        print(f"{'group ' + g:28s} {cell(real, 'group_fractions', '.4f', g):34s} {cell(simu, 'group_fractions', '.4f', g):34s} "
+              f"{content[g]:8.4f}  {'yes' if verdict[g] else 'NO'}")
+    for name in sorted(set(simu["class_fractions"]) | set(real["class_fractions"] if real else [])):
+        print(f"{'  ' + name:28s} {cell(real, 'class_fractions', '.4f', name):34s} {cell(simu, 'class_fractions', '.4f', name):34s}")
+    if "instances" in simu:
+        print("instances per scan (semantics.extract_instances, default config):")
+        for name in simu["instances"]:
+            print(f"{'  ' + name:28s} {cell(real, 'instances', '.1f', name):34s} {cell(simu, 'instances', '.1f', name):34s}")
+        print(f"{'  total':28s} {cell(real, 'instances_total', '.1f'):34s} {cell(simu, 'instances_total', '.1f'):34s}")
+    else:
+        print("instances per scan: left out (sgm_odometry.semantics.extract_instances is not available)")
+    print(f"generation: {1.0 / per_scan:.1f} scans/s over {k} consecutive frames (ray casting + labels, no disk, "
+          f"tiles included; first frame {first_s:.2f} s incl. world set-up); target >= 10: "
+          f"{'yes' if verdict['speed_10_scans_per_s'] else 'NO'}")
+    write_json(args.json, {"real": real, "sim": simu, "content": content, "verdict": verdict,
+                           "speed": {"scans_per_s": 1.0 / per_scan, "frames": k, "first_frame_s": first_s},
+                           "route": route.name, "seed": args.seed, "sim_frames": [int(i) for i in picks],
+                           "real_frames": [f"{s}/{f:06d}" for s, f, *_ in REAL_FRAMES if (real_dir / _[0]).is_file()]})
+    return 0
