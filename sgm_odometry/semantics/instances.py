@@ -122,9 +122,9 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
     starts = np.zeros(m, dtype=np.int64)
     np.cumsum(point_counts[:-1], out=starts[1:])
 
-    p64 = pts_sorted.astype(np.float64)
-    centroids = np.add.reduceat(p64, starts, axis=0) / point_counts[:, None]
-    extents = (np.maximum.reduceat(p64, starts, axis=0) - np.minimum.reduceat(p64, starts, axis=0)).astype(np.float64)
+    centroids = np.add.reduceat(pts_sorted, starts, axis=0, dtype=np.float64) / point_counts[:, None]
+    extents = np.maximum.reduceat(pts_sorted, starts, axis=0).astype(np.float64)
+    extents -= np.minimum.reduceat(pts_sorted, starts, axis=0)
     fps = segment_fps(pts_sorted, starts, point_counts, k, max_candidates=config.fps_candidates, n_preferred=n_reps)
 
     rows_sorted = kept_idx[order]
