@@ -24,6 +24,14 @@ def centroid_distances(inst_a: Instances, inst_b: Instances, T_a_b: NDArray[np.f
     return d
 
 
+def _repeated(class_ids: NDArray[np.int64], ids: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """(M,) True where the (class, instance id) of an instance occurs more than once in its set."""
+    key = class_ids * 65536 + ids
+    valid = ids >= 0
+    u, c = np.unique(key[valid], return_counts=True)
+    return valid & np.isin(key, u[c > 1])
+
+
 def _mutual_nearest(d: NDArray[np.float64], radius_m: float) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     if d.size == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
@@ -64,10 +72,8 @@ def gt_correspondences(
     if use_instance_ids and m and n:
         same_id = (ga[:, None] == gb[None, :]) & (ga[:, None] >= 0) & np.isfinite(d) & (d <= radius_m)
         # ids occurring more than once in a set (one object split into clusters) are ambiguous: skip them
-        ua, ca = np.unique(ga[ga >= 0], return_counts=True)
-        ub, cb = np.unique(gb[gb >= 0], return_counts=True)
-        dup_a = np.isin(ga, ua[ca > 1])
-        dup_b = np.isin(gb, ub[cb > 1])
+        dup_a = _repeated(inst_a.class_ids, ga)
+        dup_b = _repeated(inst_b.class_ids, gb)
         same_id &= ~dup_a[:, None] & ~dup_b[None, :]
         ii, jj = np.nonzero(same_id)
         pi.append(ii.astype(np.int64))

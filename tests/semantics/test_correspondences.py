@@ -86,3 +86,12 @@ def test_empty_sets():
     assert m.pairs.shape == (0, 2) and m.unmatched_y.tolist() == [0] and m.unmatched_x.size == 0
     m2 = gt_correspondences(b, a, I, 1.0)
     assert m2.pairs.shape == (0, 2) and m2.unmatched_x.tolist() == [0]
+
+
+def test_same_id_in_another_class_is_not_a_duplicate():
+    I = np.eye(4)
+    # a car and a pole both carry id 4; in B the pole is gone and the car moved 0.9 m, with a decoy car
+    # (no id) 0.5 m from the old position: the id pins the car pair
+    a = make([[0, 0, 0], [5, 5, 0]], [0, 1], ids=[4, 4])
+    b = make([[0.9, 0, 0], [-0.5, 0, 0]], [0, 0], ids=[4, -1])
+    assert gt_correspondences(a, b, I, 1.0).pairs.tolist() == [[0, 0]]
