@@ -62,7 +62,7 @@ def save_weights(
         "architecture_hash": architecture_hash(model.cfg, class_names),
         "class_names": list(class_names),
         "ablation": ablation_name(model.cfg),
-        "torch_version": torch.__version__,
+        "torch_version": str(torch.__version__),
         "extra": dict(extra or {}),
     }
     path = Path(path)
@@ -79,7 +79,8 @@ def read_weights(path: Path | str, device: torch.device | str = "cpu") -> tuple[
     try:
         blob = torch.load(path, map_location=device, weights_only=True)
     except Exception as err:  # torch raises many kinds (pickle, zip, runtime) for a bad file
-        raise ModelError(f"{path}: not a readable DeepSGM weights file ({type(err).__name__}: {err}); re-export it") from None
+        first = (str(err).strip().splitlines() or [""])[0][:200]
+        raise ModelError(f"{path}: not a readable DeepSGM weights file ({type(err).__name__}: {first}); re-export it") from None
     if not isinstance(blob, dict) or "metadata" not in blob or "state_dict" not in blob:
         raise ModelError(f"{path}: not a DeepSGM weights file (expected keys 'metadata' and 'state_dict')")
     meta = blob["metadata"]

@@ -119,7 +119,8 @@ def log_sinkhorn(
     )[:, None, :]
     z = torch.where(valid, z, torch.zeros((), dtype=z.dtype, device=z.device))
     log_mu, log_nu, log_total = _log_marginals(mask_x, mask_y, z.dtype)
-    g = torch.zeros_like(log_nu)
+    # padded columns start (and stay) at -inf so that they carry no mass from the first row update on
+    g = torch.where(torch.isfinite(log_nu), torch.zeros_like(log_nu), log_nu)
     f = torch.zeros_like(log_mu)
     done = 0
     while done < iterations:

@@ -1,0 +1,162 @@
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+
+from sgm_odometry.config import MatchingConfig
+from sgm_odometry.matching.augment import transform_instances, yaw_transform
+from sgm_odometry.matching.batching import InstanceBatch, collate_instances
+from sgm_odometry.matching.loss import matching_loss
+from sgm_odometry.matching.model import ABLATIONS, DeepSGM, ablation_name
+
+from .helpers import N_CLASSES, batch, pairs, small_model
+
+
+def test_output_shape_dustbin_last_and_padding_minus_inf() -> None:
+    ps = pairs(0, (12, 20))
+    bx, by, _ = batch(ps)
+    model = small_model().eval()
+    with torch.no_grad():
+        out = model(bx, by)
+    m, n = bx.max_instances, by.max_instances
+    assert out.shape == (2, m + 1, n + 1)
+    mx, ny = len(ps[0].x), len(ps[0].y)
+    assert torch.isinf(out[0, mx:m]).all() and torch.isinf(out[0, :, ny:n]).all()
+    p = out[0].exp()
+    # columns are normalised last (exact); rows after 50 iterations to within Sinkhorn's convergence
+    assert torch.allclose(torch.cat([p[:mx, :ny], p[-1:, :ny]], 0).sum(0), torch.ones(ny), atol=1e-4)
+    assert torch.allclose(torch.cat([p[:mx, :ny], p[:mx, -1:]], 1).sum(1), torch.ones(mx), atol=0.03)
+
+
+def _corrupt_padding(b: InstanceBatch) -> InstanceBatch:
+    """Fill padded slots with large garbage (the model, not zero padding, must keep them out)."""
+    pad = ~b.mask
+    g = torch.Generator().manual_seed(7)
+    cen = torch.where(pad[..., None], torch.randn(b.centroids_m.shape, generator=g) * 500, b.centroids_m)
+    hot = torch.where(pad[..., None], torch.rand(b.one_hot.shape, generator=g) * 9, b.one_hot)
+    pts = torch.where(pad[..., None, None], torch.randn(b.points_m.shape, generator=g) * 300, b.points_m)
+    nb = torch.where(pad[..., None], torch.zeros_like(b.neighbors), b.neighbors)  # padded rows point at real node 0
+    return InstanceBatch(cen, hot, pts, nb, b.mask)
+
+
+@pytest.mark.parametrize("aggregation", ["max", "sum"])
+def test_scene_alone_equals_scene_in_padded_batch_eval(aggregation: str) -> None:
+    ps = pairs(1, (15, 40, 9))
+    model = small_model(gcn_aggregation=aggregation).eval()
+    bx, by, _ = batch(ps)
+    bx, by = _corrupt_padding(bx), _corrupt_padding(by)
+    with torch.no_grad():
+        together = model(bx, by)
+        for b, p in enumerate(ps):
+            ax, ay, _ = batch([p])
+            alone = model(ax, ay)[0]
+            m, n = len(p.x), len(p.y)
+            t = together[b]
+            assert torch.allclose(alone[:m, :n], t[:m, :n], atol=1e-5)
+            assert torch.allclose(alone[:m, -1], t[:m, -1], atol=1e-5)
+            assert torch.allclose(alone[-1, :n], t[-1, :n], atol=1e-5)
+
+
+def test_padding_does_not_change_training_mode_output_or_bn_statistics() -> None:
+    # In training mode batch-norm statistics depend on the batch (as in any BN network), so the check is:
+    # one pair alone vs the same pair padded with garbage slots -> same output, same running stats.
+    p = pairs(2, (18,))
+    a = small_model(seed=3).train()
+    b = small_model(seed=3).train()
+    ax, ay, _ = batch(p)
+    px, py, _ = batch(p, min_slots=31)
+    px, py = _corrupt_padding(px), _corrupt_padding(py)
+    out_a = a(ax, ay)
+    out_b = b(px, py)
+    m, n = len(p[0].x), len(p[0].y)
+    assert torch.allclose(out_a[0, :m, :n], out_b[0, :m, :n], atol=1e-5)
+    assert torch.allclose(out_a[0, -1, :n], out_b[0, -1, :n], atol=1e-5)
+    for (ka, va), (_, vb) in zip(a.state_dict().items(), b.state_dict().items()):
+        if "running" in ka:
+            assert torch.allclose(va, vb, atol=1e-5), ka
+
+
+def _rotated_pair(seed: int, yaw: float):
+    p = pairs(seed, (25,))[0]
+    y_rot = transform_instances(p.y, yaw_transform(yaw, (3.0, -2.0, 0.0)))
+    return p, y_rot
+
+
+def test_yaw_invariant_config_gives_the_same_assignment_for_any_yaw() -> None:
+    model = small_model(seed=4).eval()
+    p, y_rot = _rotated_pair(5, np.pi * 0.83)
+    bx = collate_instances([p.x], [p.graph_x])
+    with torch.no_grad():
+        ref = model(bx, collate_instances([p.y], [p.graph_y]))
+        rot = model(bx, collate_instances([y_rot], [p.graph_y]))
+    assert torch.allclose(ref.exp(), rot.exp(), atol=1e-4)
+
+
+def test_raw_centroid_config_depends_on_yaw() -> None:
+    # the check above can fail: the paper's raw inputs are frame dependent
+    model = small_model(seed=4, spatial_features="raw", shape_frame="sensor").eval()
+    p, y_rot = _rotated_pair(5, np.pi * 0.83)
+    bx = collate_instances([p.x], [p.graph_x])
+    with torch.no_grad():
+        ref = model(bx, collate_instances([p.y], [p.graph_y]))
+        rot = model(bx, collate_instances([y_rot], [p.graph_y]))
+    assert not torch.allclose(ref.exp(), rot.exp(), atol=1e-3)
+
+
+@pytest.mark.parametrize("name", list(ABLATIONS))
+def test_ablations_run_and_gradients_reach_every_parameter(name: str) -> None:
+    cfg = MatchingConfig(**ABLATIONS[name])
+    assert ablation_name(cfg) == name
+    torch.manual_seed(0)
+    model = DeepSGM(cfg, N_CLASSES).train()
+    names = {n.split(".")[0] for n, _ in model.named_parameters()}
+    assert ("shape_branch" in names) == cfg.use_shape_branch
+    assert ("spatial_gcn" in names) == cfg.use_spatial_branch
+    assert ("self_attention" in names) == cfg.use_self_attention
+    assert ("cross_attention" in names) == cfg.use_cross_attention
+    bx, by, t = batch(pairs(6, (14, 21)))
+    out = model(bx, by)
+    assert out.shape == (2, bx.max_instances + 1, by.max_instances + 1)
+    loss = matching_loss(out, t)
+    assert torch.isfinite(loss)
+    loss.backward()
+    dead = [n for n, prm in model.named_parameters() if prm.grad is None or not torch.isfinite(prm.grad).all() or float(prm.grad.abs().sum()) == 0.0]
+    assert not dead, dead
+
+
+def test_paper_literal_attention_and_no_tnet_run() -> None:
+    model = small_model(attention_residual=False, attention_heads=1, tnet=False, shape_points=16).train()
+    bx, by, t = batch(pairs(7, (10, 13)))
+    loss = matching_loss(model(bx, by), t)
+    loss.backward()
+    assert torch.isfinite(loss)
+    assert all(prm.grad is not None for prm in model.parameters())
+
+
+def test_constructor_loads_nothing_and_follows_input_dtype_device() -> None:
+    model = small_model().double().eval()
+    p = pairs(8, (11,))
+    bx = collate_instances([p[0].x], [p[0].graph_x], dtype=torch.float64)
+    by = collate_instances([p[0].y], [p[0].graph_y], dtype=torch.float64)
+    with torch.no_grad():
+        out = model(bx, by)
+    assert out.dtype == torch.float64 and out.device == bx.mask.device
+    assert torch.isfinite(out[0, : len(p[0].x), : len(p[0].y)]).all()
+
+
+def test_tiny_scenes_do_not_crash() -> None:
+    # a scene with one instance has no neighbours at all (k = 0)
+    p = pairs(9, (6,))[0]
+    one = replace(
+        p.x, centroids_m=p.x.centroids_m[:1], class_ids=p.x.class_ids[:1], point_counts=p.x.point_counts[:1],
+        extents_m=p.x.extents_m[:1], fps_points_m=p.x.fps_points_m[:1], gt_instance_ids=p.x.gt_instance_ids[:1],
+    )
+    from sgm_odometry.matching.synthetic import knn_graph
+
+    bx = collate_instances([one], [knn_graph(one.centroids_m, 10)])
+    by = collate_instances([p.y], [p.graph_y])
+    model = small_model().eval()
+    with torch.no_grad():
+        out = model(bx, by)
+    assert out.shape == (1, 2, len(p.y) + 1) and torch.isfinite(out[0, 0]).all()
