@@ -130,7 +130,7 @@ def test_initial_guess_rescues_a_motion_model_break(sequence):
     prediction misses by more than the adaptive threshold allows; an external guess close to the truth (e.g.
     from instances) lets scan-to-map ICP converge."""
     scans, gt = sequence
-    odo = KissOdometry(CFG)
+    odo = KissOdometry(KissIcpConfig(max_threads=1, max_range_m=50.0, max_iterations=60))
     for i in range(6):
         odo.register(scans[i])
     plain = odo.estimate(scans[9])  # from the motion model: stuck about 2.5 m off

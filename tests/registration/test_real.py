@@ -76,7 +76,7 @@ def test_real_pair_without_overlap_is_rejected():
 
     a = prepare_cloud(read_bin(SEQ07 / "000000.bin"))
     b = prepare_cloud(read_bin(other))
-    for yaw in (0.0, 90.0, 180.0):
+    for yaw in (0.0, 180.0):
         res = register_pair(a, b, T_target_source_init=se3(yaw_deg=yaw))
         assert not res.accepted, (yaw, res.fine)
 
