@@ -21,6 +21,7 @@ import logging
 import math
 import os
 from dataclasses import dataclass
+from typing import Literal
 
 import gtsam
 import numpy as np
@@ -59,7 +60,7 @@ class LoopResidual:
     Attributes:
         handle: the loop.
         rot_err_rad: norm of the rotation part of ``Log(inv(T_i_j_measured) @ T_i_j_estimated)``.
-        trans_err_m: norm of its translation part (metres, in frame ``j``'s axes).
+        trans_err_m: norm of its translation part (tangent coordinates, about metres for small rotations).
         whitened_error: Mahalanobis norm of the residual under the loop's Gaussian sigmas (no kernel).
         weight: the robust kernel's IRLS weight at ``whitened_error`` (1 = fully trusted, ~0 = ignored;
             always 1 for ``kernel="none"``).
@@ -143,18 +144,26 @@ class PoseGraph:
 
     Args:
         prior_sigmas: rotation-first sigmas of the prior that fixes the first pose (default 1e-6 rad / m).
-        relinearize_threshold: iSAM2 relinearisation threshold on the tangent-space delta.
-        relinearize_skip: iSAM2 checks for relinearisation every this many updates.
-        loop_iterations: extra iSAM2 iterations run by :meth:`update` when it adds or removes loops
-            (a loop moves many poses at once; one iSAM2 step is a single Gauss-Newton step).
+        relinearize_threshold: iSAM2 relinearises a variable when its tangent-space delta exceeds this;
+            it bounds how far the incremental estimate may lag the batch optimum. Measured on the square
+            test scenario (320 frames, 16 loops): iSAM2 vs batch LM max position gap <= 0.062 m at 0.05
+            (default), <= 0.01 m at 0.01 with ``relinearize_skip=1``; on KITTI 00 (4541 frames, 155 loops,
+            2 shared cores under load) 12.6 vs 27.7 ms per update on average.
+        relinearize_skip: iSAM2 checks for relinearisation every this many updates (loop updates always
+            relinearise, see ``loop_iterations``).
+        loop_iterations: extra iSAM2 iterations, with forced relinearisation, run by :meth:`update` when it
+            adds or removes loops (a loop moves many poses at once; one iSAM2 step is one Gauss-Newton step).
+        factorization: iSAM2 linear solver. ``"QR"`` (default) is slower but robust; ``"CHOLESKY"`` hit
+            "indeterminant linear system" on a 4.5 km odometry-only chain near frame 1700.
     """
 
     def __init__(
         self,
         prior_sigmas: np.ndarray | None = None,
-        relinearize_threshold: float = 0.01,
-        relinearize_skip: int = 1,
+        relinearize_threshold: float = 0.05,
+        relinearize_skip: int = 5,
         loop_iterations: int = 3,
+        factorization: Literal["QR", "CHOLESKY"] = "QR",
     ) -> None:
         if prior_sigmas is None:
             self._prior_sigmas = pose3_sigmas(rot_rad=1e-6, trans_m=1e-6)
@@ -167,6 +176,9 @@ class PoseGraph:
         self._relin_threshold = float(relinearize_threshold)
         self._relin_skip = int(relinearize_skip)
         self._loop_iterations = int(loop_iterations)
+        if factorization not in ("QR", "CHOLESKY"):
+            raise GraphBackendError(f"PoseGraph: factorization must be 'QR' or 'CHOLESKY', got {factorization!r}")
+        self._factorization = factorization
         self._isam: gtsam.ISAM2 | None = None  # created on the first update() (no work in the constructor)
         self._first_key: int | None = None
         self._fixed: list[gtsam.NonlinearFactor] = []  # prior + odometry factors (never removed)
@@ -309,10 +321,8 @@ class PoseGraph:
     def update(self, return_poses: bool = True) -> np.ndarray | None:
         """One incremental iSAM2 step with everything added since the last call.
 
-        Runs ``loop_iterations`` extra iSAM2 iterations when loops were added or removed. iSAM2 uses QR
-        factorisation: Cholesky hit "indeterminant linear system" on long odometry-only chains (a 4.5 km
-        straight chain failed near frame 1700 even with a loose prior). After a :class:`GraphBackendError`
-        from here the iSAM2 state is undefined: rebuild the graph.
+        Runs ``loop_iterations`` extra iSAM2 iterations when loops were added or removed. After a
+        :class:`GraphBackendError` from here the iSAM2 state is undefined: rebuild the graph.
 
         Args:
             return_poses: return the full estimate. Computing it costs O(N) (about 2 ms at 4500 poses);
@@ -327,7 +337,7 @@ class PoseGraph:
             params = gtsam.ISAM2Params()
             params.setRelinearizeThreshold(self._relin_threshold)
             params.relinearizeSkip = self._relin_skip
-            params.setFactorization("QR")
+            params.setFactorization(self._factorization)
             self._isam = gtsam.ISAM2(params)
         graph = gtsam.NonlinearFactorGraph()
         for factor, _ in self._pending:
@@ -341,8 +351,10 @@ class PoseGraph:
                     loop.isam_index = int(idx)
             self._pending, self._pending_values, self._pending_remove = [], gtsam.Values(), []
             if loops_changed:
+                forced = gtsam.ISAM2UpdateParams()
+                forced.force_relinearize = True  # ignore relinearize_skip: a loop moves many poses at once
                 for _ in range(self._loop_iterations):
-                    self._isam.update()
+                    self._isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), forced)
             self._isam_dirty = True
         except RuntimeError as exc:  # gtsam raises IndeterminantLinearSystemException etc. as RuntimeError
             raise GraphBackendError(
@@ -373,14 +385,14 @@ class PoseGraph:
     def optimize_batch(
         self,
         max_iterations: int = 100,
-        from_dead_reckoning: bool = False,
+        from_initial: bool = False,
         relative_error_tol: float = 1e-6,
     ) -> np.ndarray:
         """Batch Levenberg-Marquardt over all factors (active loops only); the result becomes the estimate.
 
         Args:
             max_iterations: LM iteration cap.
-            from_dead_reckoning: start from the initial guesses as inserted (odometry chained) instead of
+            from_initial: start from the initial guesses as inserted (:meth:`initial_poses`) instead of
                 the current estimate.
             relative_error_tol: LM relative error decrease at which it stops.
 
@@ -390,7 +402,7 @@ class PoseGraph:
         """
         if not self._keys:
             return self.poses()
-        initial = gtsam.Values(self._initial if from_dead_reckoning else self._current_values())
+        initial = gtsam.Values(self._initial if from_initial else self._current_values())
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(int(max_iterations))
         params.setRelativeErrorTol(float(relative_error_tol))
@@ -424,7 +436,11 @@ class PoseGraph:
         return _values_to_array(self._current_values())
 
     def initial_poses(self) -> np.ndarray:
-        """``(N,4,4)`` float64 initial guesses as inserted (odometry chained, i.e. dead reckoning), in :meth:`keys` order."""
+        """``(N,4,4)`` float64 initial guesses as inserted, in :meth:`keys` order.
+
+        A new frame ``j`` is guessed as ``T_world_i @ T_i_j`` from the estimate of ``i`` *at insertion time*:
+        pure dead reckoning only when no :meth:`update` / :meth:`optimize_batch` ran in between.
+        """
         return _values_to_array(self._initial)
 
     def pose(self, key: int) -> np.ndarray:

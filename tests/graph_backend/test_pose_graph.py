@@ -74,16 +74,30 @@ def test_false_loop_alone_is_rejected(scenario) -> None:
     assert g.loop_residual(false_h).is_outlier
 
 
-def test_isam2_matches_batch(scenario) -> None:
-    g, false_h = build_graph(scenario, false_loop=(FALSE_I, FALSE_J), incremental=True)
+def _max_gaps(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    cos = (np.einsum("nij,nij->n", a[:, :3, :3], b[:, :3, :3]) - 1.0) / 2.0
+    return float(np.abs(a[:, :3, 3] - b[:, :3, 3]).max()), float(np.arccos(np.clip(cos, -1, 1)).max())
+
+
+@pytest.mark.parametrize(
+    ("graph_kwargs", "max_pos_m", "max_rot_rad"),
+    [
+        ({}, 0.1, 4e-3),  # defaults: relinearize_threshold 0.05 bounds the lag behind the optimum
+        ({"relinearize_threshold": 0.01, "relinearize_skip": 1}, 0.02, 5e-4),
+    ],
+)
+def test_isam2_matches_batch(scenario, graph_kwargs: dict, max_pos_m: float, max_rot_rad: float) -> None:
+    g, false_h = build_graph(scenario, false_loop=(FALSE_I, FALSE_J), incremental=True, **graph_kwargs)
     inc = g.update()
     assert inc.shape == (len(scenario.gt), 4, 4) and inc.dtype == np.float64
     assert g.loop_residual(false_h).is_outlier
-    batch = g.optimize_batch(from_dead_reckoning=True)
-    assert np.abs(inc[:, :3, 3] - batch[:, :3, 3]).max() < 0.05
-    cos = (np.einsum("nij,nij->n", inc[:, :3, :3], batch[:, :3, :3]) - 1.0) / 2.0
-    assert np.arccos(np.clip(cos, -1, 1)).max() < 2e-3
-    assert position_rmse_m(inc, scenario.gt) < 0.25 * position_rmse_m(g.initial_poses(), scenario.gt)
+    batch = g.optimize_batch(from_initial=True)
+    pos_gap, rot_gap = _max_gaps(inc, batch)
+    assert pos_gap < max_pos_m and rot_gap < max_rot_rad, (pos_gap, rot_gap)
+    dead_reckoning = build_graph(scenario, true_loops=False)[0].poses()
+    ate_inc, ate_batch = position_rmse_m(inc, scenario.gt), position_rmse_m(batch, scenario.gt)
+    assert ate_inc < 0.25 * position_rmse_m(dead_reckoning, scenario.gt)
+    assert abs(ate_inc - ate_batch) < 0.1 * ate_batch
 
 
 def test_isam2_loop_removal(scenario) -> None:
