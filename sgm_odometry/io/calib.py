@@ -17,6 +17,9 @@ class Calib:
 
     Attributes:
         T_cam_lidar: (4, 4) ``Tr``: maps LiDAR points into the left camera frame (``p_cam = Tr @ p_lidar``).
+            Its rotation block is projected onto SO(3): KITTI prints ``Tr`` with ~7 significant digits, which
+            leaves it ~1e-7 off orthonormal and would put a 0.02 deg floor under every rotation error against
+            converted GT. The projection moves entries by < 1e-6.
         projections: the other entries (``P0``..``P3``) as (3, 4) arrays, by name.
     """
 
@@ -64,6 +67,10 @@ def read_calib(path: Path | str) -> Calib:
         raise DataError(f"{path}: 'Tr' must hold 12 finite numbers (3x4 row-major), got {tr.size}")
     T = np.eye(4)
     T[:3, :4] = tr.reshape(3, 4)
+    U, sv, Vt = np.linalg.svd(T[:3, :3])
+    if np.abs(sv - 1.0).max() > 1e-3 or np.linalg.det(U @ Vt) < 0:
+        raise DataError(f"{path}: 'Tr' rotation block is not a rotation (singular values {sv.round(4).tolist()})")
+    T[:3, :3] = U @ Vt
     projections = {k: v.reshape(3, 4) for k, v in entries.items() if v.size == 12}
     return Calib(T_cam_lidar=T, projections=projections)
 

@@ -43,7 +43,8 @@ def test_label_count_mismatch(tmp_path: Path) -> None:
 def test_calib(kitti_mini: Path, tmp_path: Path) -> None:
     c = read_calib(kitti_mini / "sequences/07/calib.txt")
     assert c.T_cam_lidar.shape == (4, 4)
-    assert abs(c.T_cam_lidar[0, 1] - (-9.999659513510e-01)) < 1e-15
+    assert abs(c.T_cam_lidar[0, 1] - (-9.999659513510e-01)) < 1e-6
+    np.testing.assert_allclose(c.T_cam_lidar[:3, :3].T @ c.T_cam_lidar[:3, :3], np.eye(3), atol=1e-14)
     assert set(c.projections) == {"P0", "P1", "P2", "P3"}
     write_calib(tmp_path / "c.txt", c)
     np.testing.assert_allclose(read_calib(tmp_path / "c.txt").T_cam_lidar, c.T_cam_lidar, atol=1e-12)
