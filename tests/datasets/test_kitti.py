@@ -58,7 +58,7 @@ def test_real_seq07_frame0_and_motion(tmp_path: Path) -> None:
     got = np.linalg.inv(P[0]) @ P[3]
     np.testing.assert_allclose(got, expected, atol=1e-6)  # Tr is projected onto SO(3) (moves ~1e-7)
     R = got[:3, :3]
-    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-7)  # only the pose file's own rounding left
     assert 0.1 < np.linalg.norm(got[:3, 3]) < 5.0  # seq 07 starts slowly: ~0.28 m over 0.3 s
     # the LiDAR x axis points forward: the motion is mostly along +x
     assert got[0, 3] > 0.9 * np.linalg.norm(got[:3, 3])
