@@ -28,6 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="render the last frame headless to PNG and exit (no display needed; needs mesa-vulkan-drivers)",
     )
     p.add_argument("--window-size", type=_window_size, default=(1280, 720), metavar="WxH", help="viewer size for --screenshot")
+    p.add_argument("--frame", type=int, default=None, metavar="N", help="frame shown by --screenshot (default: the last)")
     p.add_argument("--web", action="store_true", help="serve a web viewer (http://127.0.0.1:9090) instead of a native window")
     p.add_argument("--summary", action="store_true", help="print the recording's entities, rows and frame ranges and exit")
     add_json_option(p)
@@ -40,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     if args.summary:
         return _summary(rrd, args.json)
     if args.screenshot is not None:
-        png = playback.render_screenshot(rrd, args.screenshot, window_size=args.window_size)
+        png = playback.render_screenshot(rrd, args.screenshot, window_size=args.window_size, frame=args.frame)
         print(f"screenshot of {rrd} written to {png}")
         write_json(
             args.json,

@@ -1,9 +1,10 @@
 """Play back recordings: find a run's ``.rrd``, open it in the rerun viewer, or render it headless to a PNG.
 
 The viewer is the ``rerun`` executable that ships inside the rerun-sdk wheel (``rerun_cli/rerun``), run as a
-subprocess. Headless screenshots use ``rerun --headless --screenshot-to PNG``: an offscreen viewer that needs
-no display (no X server, no Xvfb), only a Vulkan driver; on a machine without a GPU that is Mesa's software
-rasteriser ``llvmpipe`` from the Debian package ``mesa-vulkan-drivers``.
+subprocess. Headless screenshots run ``rerun --headless``: an offscreen viewer that needs no display (no X
+server, no Xvfb), only a Vulkan driver; on a machine without a GPU that is Mesa's software rasteriser
+``llvmpipe`` from the Debian package ``mesa-vulkan-drivers``. It is driven through rerun's (experimental,
+0.41) ``ViewerClient``: open the files, wait until loaded, set the time cursor, save the screenshot.
 """
 
 from __future__ import annotations
@@ -12,7 +13,10 @@ import importlib.util
 import logging
 import os
 import shutil
+import socket
 import subprocess
+import tempfile
+import time
 from pathlib import Path
 
 from sgm_odometry.errors import DataError, RunError
@@ -23,6 +27,8 @@ log = logging.getLogger(__name__)
 RRD_MAGIC = b"RRF"
 #: The file name the run directory uses (``run_output``); preferred when a folder holds several .rrd files.
 RUN_RECORDING_NAME = "recording.rrd"
+#: The recording's main timeline (``viz.rerun_logger.TIMELINE``; not imported, this module stays light).
+TIMELINE_NAME = "frame"
 
 
 class ViewerError(RunError):
@@ -43,7 +49,7 @@ def find_recording(path: Path | str) -> Path:
         if preferred.is_file():
             p = preferred
         else:
-            found = sorted(p.glob("*.rrd"))
+            found = sorted(f for f in p.glob("*.rrd") if ".part" not in f.name)
             if not found:
                 raise RunError(f"{p}: no .rrd recording in this folder (was the run made with --no-rerun?)")
             if len(found) > 1:
@@ -65,6 +71,16 @@ def check_rrd(path: Path) -> None:
         raise DataError(f"{path}: empty recording (the run stopped before anything was logged?)")
     if not head.startswith(RRD_MAGIC):
         raise DataError(f"{path}: not a rerun recording (.rrd); pass a run directory or an .rrd file")
+
+
+def recording_parts(rrd: Path) -> list[Path]:
+    """``rrd`` and its continuation parts from resumed runs (``<stem>.part1.rrd``, ...), in order."""
+    parts = [rrd]
+    k = 1
+    while (nxt := rrd.with_name(f"{rrd.stem}.part{k}{rrd.suffix}")).is_file():
+        parts.append(nxt)
+        k += 1
+    return parts
 
 
 def rerun_executable() -> Path:
@@ -89,11 +105,11 @@ def has_display() -> bool:
 
 
 def viewer_command(rrd: Path, web: bool = False) -> list[str]:
-    """The command line that opens ``rrd`` in the native viewer (or serves a web viewer with ``web``)."""
+    """The command line that opens ``rrd`` (and its resume parts) in the native viewer (or a web viewer)."""
     cmd = [str(rerun_executable())]
     if web:
         cmd.append("--web-viewer")
-    return [*cmd, str(rrd)]
+    return [*cmd, *(str(p) for p in recording_parts(rrd))]
 
 
 def screenshot_command(rrd: Path, png: Path, window_size: tuple[int, int] = (1280, 720)) -> list[str]:
@@ -106,7 +122,7 @@ def screenshot_command(rrd: Path, png: Path, window_size: tuple[int, int] = (128
         "--hide-welcome-screen",
         "--window-size", f"{int(w)}x{int(h)}",
         "--screenshot-to", str(png),
-        str(rrd),
+        *(str(p) for p in recording_parts(rrd)),
     ]
 
 
@@ -126,40 +142,132 @@ def open_viewer(path: Path | str, web: bool = False) -> int:
         raise ViewerError(f"{cmd[0]}: cannot start the rerun viewer ({err.strerror})") from None
 
 
+def _failure_hint(output: str, returncode: int | None) -> str:
+    if "render context" in output or "graphics adapter" in output or "No suitable adapter" in output:
+        return "no Vulkan driver: install the Debian package mesa-vulkan-drivers (software rendering)"
+    tail = [ln for ln in output.strip().splitlines() if ln.strip()][-1:] or ["no output"]
+    return f"exit status {returncode}: {tail[0][:200]}"
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
 def render_screenshot(
     path: Path | str,
     png: Path | str,
     window_size: tuple[int, int] = (1280, 720),
+    frame: int | None = None,
     timeout_s: float = 180.0,
 ) -> Path:
-    """Render a run's recording headless to ``png`` (the last frame in the recording's blueprint).
+    """Render a run's recording (with its resume parts) headless to ``png``, in the recording's blueprint.
 
-    Needs a Vulkan driver (software: ``mesa-vulkan-drivers``) but no display. The PNG is at the viewer's
-    pixel density (2x ``window_size`` here). Raises ViewerError with the viewer's last output on failure.
+    Shows the last frame, or ``frame`` (a value of the ``frame`` timeline). Needs a Vulkan driver (software:
+    ``mesa-vulkan-drivers``) but no display. Drives an offscreen ``rerun --headless`` viewer through rerun's
+    ViewerClient and waits until every file is loaded before the screenshot (the viewer's own
+    ``--screenshot-to`` may fire before a large recording has loaded; it is the fallback when the client API
+    is unavailable). Raises ViewerError with the reason on failure.
     """
     rrd = find_recording(path)
-    png = Path(png)
+    png = Path(png).resolve()
     if not png.parent.is_dir():
         raise RunError(f"{png.parent}: folder for the screenshot does not exist")
     if png.exists():
         png.unlink()
+    try:
+        from rerun.experimental import ViewerClient  # noqa: F401  (experimental in 0.41)
+    except ImportError:
+        if frame is not None:
+            raise ViewerError("choosing the screenshot frame needs rerun's ViewerClient (rerun-sdk 0.41)") from None
+        return _screenshot_cli(rrd, png, window_size, timeout_s)
+    return _screenshot_client(rrd, png, window_size, frame, timeout_s)
+
+
+def _viewer_env() -> dict[str, str]:
     env = dict(os.environ)
     # Warnings (e.g. "software rasteriser detected") would show as toasts over the rendered view.
     env.setdefault("RUST_LOG", "error")
+    env.setdefault("RERUN_APP_ONLY", "true")  # no analytics opt-in banner in an automated run
+    return env
+
+
+def _screenshot_client(
+    rrd: Path, png: Path, window_size: tuple[int, int], frame: int | None, timeout_s: float
+) -> Path:
+    from rerun.experimental import ViewerClient
+
+    w, h = window_size
+    port = _free_port()
+    cmd = [
+        str(rerun_executable()), "--headless", "--port", str(port), "--hide-welcome-screen",
+        "--window-size", f"{int(w)}x{int(h)}",
+    ]
+    log.info("running %s", " ".join(cmd))
+    deadline = time.monotonic() + timeout_s
+    err_file = tempfile.TemporaryFile(mode="w+")  # a file, not a pipe: a chatty viewer must never block
+    try:
+        proc = subprocess.Popen(cmd, env=_viewer_env(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err_file)
+    except OSError as err:
+        err_file.close()
+        raise ViewerError(f"{cmd[0]}: cannot start the rerun viewer ({err.strerror})") from None
+    try:
+        client = None
+        while client is None:
+            if proc.poll() is not None:
+                err_file.seek(0)
+                err_text = err_file.read()
+                raise ViewerError(f"{rrd}: headless rerun viewer failed ({_failure_hint(err_text, proc.returncode)})")
+            if time.monotonic() > deadline:
+                raise ViewerError(f"{rrd}: headless rerun viewer did not start within {timeout_s:.0f} s")
+            try:
+                client = ViewerClient(f"rerun+http://127.0.0.1:{port}/proxy")
+                client.get_state()
+            except Exception:  # not listening yet
+                client = None
+                time.sleep(0.1)
+        try:
+            client.open([str(p.resolve()) for p in recording_parts(rrd)])
+            while client.get_state().loading:
+                if time.monotonic() > deadline:
+                    raise ViewerError(f"{rrd}: the viewer did not finish loading within {timeout_s:.0f} s")
+                time.sleep(0.2)
+            if frame is None:
+                client.set_time(TIMELINE_NAME, play_state="following")
+            else:
+                client.set_time(TIMELINE_NAME, sequence=int(frame), play_state="paused")
+            time.sleep(0.3)  # let the new time cursor settle for a paint
+            client.save_screenshot(str(png))
+        except ViewerError:
+            raise
+        except Exception as err:  # the client raises RuntimeError/ValueError with the viewer's message
+            raise ViewerError(f"{rrd}: headless rerun screenshot failed ({err})") from None
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+        err_file.close()
+    if not png.is_file():
+        raise ViewerError(f"{rrd}: the viewer reported a screenshot but {png} was not written")
+    return png
+
+
+def _screenshot_cli(rrd: Path, png: Path, window_size: tuple[int, int], timeout_s: float) -> Path:
     cmd = screenshot_command(rrd, png, window_size)
     log.info("running %s", " ".join(cmd))
     try:
-        res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL)
+        res = subprocess.run(
+            cmd, env=_viewer_env(), capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL
+        )
     except subprocess.TimeoutExpired:
         raise ViewerError(f"{rrd}: headless rerun viewer did not finish the screenshot within {timeout_s:.0f} s") from None
     except OSError as err:
         raise ViewerError(f"{cmd[0]}: cannot start the rerun viewer ({err.strerror})") from None
     if res.returncode != 0 or not png.is_file():
-        out = (res.stderr or "") + (res.stdout or "")
-        if "render context" in out or "adapter" in out.lower():
-            hint = "no Vulkan driver: install the Debian package mesa-vulkan-drivers (software rendering)"
-        else:
-            tail = [ln for ln in out.strip().splitlines() if ln.strip()][-1:] or ["no output"]
-            hint = f"exit status {res.returncode}: {tail[0][:200]}"
+        hint = _failure_hint((res.stderr or "") + (res.stdout or ""), res.returncode)
         raise ViewerError(f"{rrd}: headless rerun screenshot failed ({hint})")
     return png

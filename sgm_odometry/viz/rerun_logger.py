@@ -26,6 +26,12 @@ The trajectory is never re-logged whole per frame: each frame appends its pose t
 Earlier blocks keep their last state, and scrubbing the timeline back shows the trajectory up to that frame.
 Loop edges accumulate the same way in blocks of ``viz.loop_block_edges``. The optimised trajectory changes
 as a whole after a loop closure, so it is logged whole, but only when the pipeline reports a back-end update.
+
+Resumed runs (``append=True``): when the file exists, the logger continues the *same* recording (same
+recording id) in a part file beside it, ``recording.part1.rrd``, ``recording.part2.rrd``, ...; the viewer
+merges the parts (``sgm-odometry view`` passes them all). Block entities of part k are named
+``partK_block_NNNNN`` so they never overwrite the earlier part's blocks. A run killed hard (no footer) stays
+readable up to its last flushed frames.
 """
 
 from __future__ import annotations
@@ -167,6 +173,22 @@ def stride_indices(n: int, max_points: int) -> NDArray[np.int64] | slice:
     return slice(0, n, step)
 
 
+def _next_part(path: Path) -> tuple[Path, str, int]:
+    """The next part file beside ``path``, and the recording id of ``path`` to continue."""
+    from rerun.chunk import RrdReader
+
+    from sgm_odometry.viz.playback import recording_parts
+
+    try:
+        recordings = RrdReader(path).recordings()
+    except Exception as err:  # the bindings raise plain exceptions with the decoder's message
+        raise RunError(f"{path}: cannot continue this rerun recording ({err}); move it away to start a new one") from None
+    if not recordings:
+        raise RunError(f"{path}: holds no recording to continue; move it away to start a new one")
+    part = len(recording_parts(path))
+    return path.with_name(f"{path.stem}.part{part}{path.suffix}"), str(recordings[0].recording_id), part
+
+
 class RerunLogger:
     """Writes everything the pipeline reports to ``path_rrd`` (and optionally streams it to a spawned viewer).
 
@@ -175,12 +197,13 @@ class RerunLogger:
     (no global rerun state), so several loggers may coexist in one process.
 
     Args:
-        path_rrd: the ``.rrd`` file to write (its folder must exist; an existing file is overwritten — the run
-            directory logic refuses to reuse a run directory, see ``run_output``).
+        path_rrd: the ``.rrd`` file to write (its folder must exist). An existing file is overwritten unless
+            ``append``.
         application_id: rerun application id (the viewer keys blueprints on it).
         spawn: also spawn a native rerun viewer and stream to it live (needs a display).
         config: the ``viz`` config stage (defaults when None).
         recording_name: shown in the viewer's recording list (e.g. ``"seq 00"``).
+        append: for ``--resume``: if ``path_rrd`` exists, continue its recording in the next part file.
     """
 
     def __init__(
@@ -190,8 +213,13 @@ class RerunLogger:
         spawn: bool = False,
         config: VizConfig | None = None,
         recording_name: str | None = None,
+        append: bool = False,
     ) -> None:
         self.path_rrd = Path(path_rrd)
+        self.append = append
+        #: the file actually written (``path_rrd`` or a part file in append mode); set by :meth:`open`
+        self.written_path: Path | None = None
+        self._block_prefix = ""
         self.application_id = application_id
         self.spawn = spawn
         self.config = config if config is not None else VizConfig()
@@ -221,7 +249,11 @@ class RerunLogger:
             return
         if not self.path_rrd.parent.is_dir():
             raise RunError(f"{self.path_rrd.parent}: folder for the rerun recording does not exist; create the run directory first")
-        rec = rr.RecordingStream(self.application_id, recording_id=uuid.uuid4())
+        target, recording_id, part = self.path_rrd, str(uuid.uuid4()), 0
+        if self.append and self.path_rrd.exists():
+            target, recording_id, part = _next_part(self.path_rrd)
+            self._block_prefix = f"part{part}_"
+        rec = rr.RecordingStream(self.application_id, recording_id=recording_id)
         blueprint = default_blueprint()
         spawn = self.spawn
         if spawn and not has_display():
@@ -230,11 +262,12 @@ class RerunLogger:
         try:
             if spawn:
                 rec.spawn(connect=False, default_blueprint=blueprint)
-                rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(self.path_rrd)), default_blueprint=blueprint)
+                rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(target)), default_blueprint=blueprint)
             else:
-                rec.save(self.path_rrd, default_blueprint=blueprint)
+                rec.save(target, default_blueprint=blueprint)
         except (OSError, RuntimeError) as err:
-            raise RunError(f"{self.path_rrd}: cannot write the rerun recording ({err})") from None
+            raise RunError(f"{target}: cannot write the rerun recording ({err})") from None
+        self.written_path = target
         if self.recording_name:
             rec.send_recording_name(self.recording_name)
         context, self._name_to_train = train_annotation_context()
@@ -244,7 +277,7 @@ class RerunLogger:
         rec.log(EGO, rr.TransformAxes3D(axis_length=2.0), static=True)
         rec.log(LIDAR, _transform(np.eye(4)), static=True)
         self._rec = rec
-        log.debug("rerun recording %s opened", self.path_rrd)
+        log.debug("rerun recording %s opened (recording id %s, part %d)", target, recording_id, part)
 
     def close(self) -> None:
         """Flush and finish the file (writes the rrd footer). Idempotent."""
@@ -259,7 +292,7 @@ class RerunLogger:
         except RuntimeError as err:  # a live viewer that went away must not lose the file
             log.warning("rerun flush: %s", err)
         rec.disconnect()
-        log.info("rerun recording written: %s (%d frames)", self.path_rrd, self._n_frames)
+        log.info("rerun recording written: %s (%d frames)", self.written_path, self._n_frames)
 
     def __enter__(self) -> RerunLogger:
         self.open()
@@ -408,7 +441,7 @@ class RerunLogger:
         self._traj_frames_in_block += 1
         strip = np.asarray(self._traj_points, dtype=np.float32)
         rec.log(
-            f"{ODOMETRY}/block_{self._traj_block:05d}",
+            f"{ODOMETRY}/{self._block_prefix}block_{self._traj_block:05d}",
             rr.LineStrips3D([strip], colors=_ODOMETRY_RGB, radii=rr.Radius.ui_points(2.0)),
         )
 
@@ -462,7 +495,7 @@ class RerunLogger:
         segs.append(seg)
         kind = "accepted" if acc else "rejected"
         rec.log(
-            f"{LOOPS}/{kind}/block_{self._loop_blocks[acc]:05d}",
+            f"{LOOPS}/{kind}/{self._block_prefix}block_{self._loop_blocks[acc]:05d}",
             rr.LineStrips3D(
                 np.asarray(segs, dtype=np.float32),
                 colors=_ACCEPTED_RGB if acc else _REJECTED_RGB,

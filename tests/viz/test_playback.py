@@ -135,3 +135,42 @@ def test_headless_screenshot_renders_the_scan(tmp_path: Path) -> None:
         colour = np.array(lm.raw_colors_rgb[lm.raw_id(name)], dtype=np.int16)
         hits[name] = int((np.abs(view - colour).max(axis=-1) <= 12).sum())
     assert sum(v > 20 for v in hits.values()) >= 2, f"too few class-coloured pixels in the 3D view: {hits}"
+
+
+def _class_pixels(png: Path) -> int:
+    from matplotlib.image import imread
+
+    from sgm_odometry.labelmap import semantic_kitti
+
+    rgb = np.round(imread(png)[..., :3] * 255).astype(np.int16)
+    view = rgb[: rgb.shape[0] * 9 // 10, : rgb.shape[1] * 3 // 5]
+    lm = semantic_kitti()
+    colour = np.array(lm.raw_colors_rgb[40], dtype=np.int16)  # road
+    return int((np.abs(view - colour).max(axis=-1) <= 12).sum())
+
+
+def test_screenshot_frame_selection_and_resume_parts(tmp_path: Path) -> None:
+    """--frame picks the time shown; the parts of a resumed run are loaded together before the screenshot."""
+    from sgm_odometry.config import VizConfig
+    from tests.viz.conftest import pose
+
+    rrd = tmp_path / "recording.rrd"
+    rng = np.random.default_rng(0)
+    pts = np.column_stack([rng.uniform(-20, 20, 4000), rng.uniform(-20, 20, 4000), np.zeros(4000)])
+    road = np.full(4000, 40, dtype=np.uint16)
+    with RerunLogger(rrd, config=VizConfig(point_radius_ui=3.0)) as logger:
+        logger.log_frame(0, pose(0), pts, road)  # frame 0: a road scan
+    with RerunLogger(rrd, config=VizConfig(max_points_per_scan=0), append=True) as logger:
+        logger.log_frame(1, pose(1), pts, road)  # frame 1 (a resumed part): no scan logged, cleared
+    assert (tmp_path / "recording.part1.rrd").is_file()
+    at0, last = tmp_path / "f0.png", tmp_path / "last.png"
+    try:
+        render_screenshot(tmp_path, at0, window_size=(800, 500), frame=0)
+    except ViewerError as err:
+        if "Vulkan" in str(err):
+            pytest.skip(f"headless rerun viewer cannot render here: {err}")
+        raise
+    res = _cli("view", str(tmp_path), "--screenshot", str(last), "--window-size", "800x500")
+    assert res.returncode == 0, res.stderr
+    assert _class_pixels(at0) > 500, "frame 0 should show the road scan"
+    assert _class_pixels(last) == 0, "the last frame (from the resumed part) has no scan"

@@ -272,3 +272,45 @@ def test_quaternion_of_rotation_matches_scipy_including_half_turns() -> None:
         q = _quat_xyzw(R)
         ref = Rotation.from_matrix(R).as_quat()
         assert min(np.abs(q - ref).max(), np.abs(q + ref).max()) < 1e-9
+
+
+def test_append_continues_the_same_recording_in_part_files(tmp_path: Path) -> None:
+    from sgm_odometry.viz.playback import recording_parts, screenshot_command
+
+    path = tmp_path / "recording.rrd"
+    cfg = VizConfig(trajectory_block_frames=2, max_points_per_scan=0)
+    with RerunLogger(path, config=cfg, append=True) as logger:  # nothing to continue: plain file
+        for f in range(3):
+            logger.log_odometry_pose(f, pose(f))
+    assert logger.written_path == path
+    for start in (3, 5):  # two resumes
+        with RerunLogger(path, config=cfg, append=True) as logger:
+            for f in range(start, start + 2):
+                logger.log_odometry_pose(f, pose(f))
+    assert recording_parts(path) == [path, tmp_path / "recording.part1.rrd", tmp_path / "recording.part2.rrd"]
+    first = summarize_recording(path, include_parts=False)
+    info = summarize_recording(path)
+    assert info.recording_id == first.recording_id  # one recording: the viewer merges the parts
+    assert list(info.frames) == list(range(7))
+    assert list(info.entities["/world/ego"].frames) == list(range(7))
+    blocks = sorted(e.rsplit("/", 1)[1] for e in info.entities if e.startswith("/world/trajectory/odometry/"))
+    assert blocks == ["block_00000", "block_00001", "part1_block_00000", "part2_block_00000"]
+    assert screenshot_command(path, tmp_path / "s.png")[-3:] == [str(p) for p in recording_parts(path)]
+
+
+def test_run_killed_hard_leaves_a_readable_recording(tmp_path: Path) -> None:
+    path = tmp_path / "killed.rrd"
+    code = (
+        "import os, signal, time, numpy as np; from sgm_odometry.viz import RerunLogger; from tests.viz.conftest import pose\n"
+        f"lg = RerunLogger({str(path)!r})\n"
+        "for f in range(60):\n"
+        "    lg.log_frame(f, pose(f), np.zeros((100, 3)))\n"
+        "    time.sleep(0.01)\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
+    assert res.returncode == -9, res.stderr
+    with pytest.warns(Warning, match="footer"):
+        info = summarize_recording(path)
+    frames = info.entities["/world/ego/lidar/scan"].frames
+    assert len(frames) >= 30 and list(frames) == list(range(len(frames)))  # a prefix of the run, no holes
