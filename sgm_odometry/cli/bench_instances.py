@@ -103,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
 
     extract_ms: list[float] = []
     extract_cpu_ms: list[float] = []
+    extract_best_ms: list[float] = []  # per frame: fastest of the repeats (least disturbed by other processes)
     graph_ms: list[float] = []
     results: dict[int, Any] = {}
     scans: dict[int, Any] = {}
@@ -118,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
             extraction = extract_instances_with_assignment(scan, sem)
             extract_ms.append(1e3 * (time.perf_counter() - t0))
             extract_cpu_ms.append(1e3 * (time.process_time() - c0))
+        extract_best_ms.append(min(extract_ms[-repeats:]))
         inst = extraction.instances
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -154,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
         "cluster_method": sem.cluster_method,
         "extract_ms_median": float(np.median(extract_ms)),
         "extract_cpu_ms_median": float(np.median(extract_cpu_ms)),
+        "extract_ms_best_median": float(np.median(extract_best_ms)),
         "graph_ms_median": float(np.median(graph_ms)),
         "instances_per_scan_mean": float(sum(r["instances"] for r in per_frame) / n_scans),
         "repeatability": found / eligible if eligible else None,
@@ -177,7 +180,8 @@ def run(args: argparse.Namespace) -> int:
 
     rep_txt = fmt(payload["repeatability"], ".3f") + (f" ({found}/{eligible} over {len(pairs)} pairs)" if pairs else " (no consecutive frames with GT)")
     print(f"extract_ms_median       {payload['extract_ms_median']:.2f}   (target <= {TARGETS['extract_ms_median']:.0f}; "
-          f"CPU time {payload['extract_cpu_ms_median']:.2f} ms: wall time includes waiting on a busy machine)")
+          f"CPU time {payload['extract_cpu_ms_median']:.2f} ms, fastest repeat {payload['extract_ms_best_median']:.2f} ms; "
+          "wall time includes waiting on a busy machine)")
     print(f"graph_ms_median         {payload['graph_ms_median']:.3f}  (target <= {TARGETS['graph_ms_median']:.0f})")
     print(f"instances_per_scan_mean {payload['instances_per_scan_mean']:.1f}")
     print(f"repeatability           {rep_txt}  (target >= {TARGETS['repeatability']})")
