@@ -47,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--route", default="demo", metavar="NAME", help="built-in route (default demo)")
     p.add_argument("--poses", type=Path, default=None, metavar="FILE", help="follow a KITTI pose file instead of --route")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--speed-frames", type=int, default=30, metavar="N", help="consecutive frames timed for scans/s")
+    p.add_argument("--speed-frames", type=int, default=100, metavar="N", help="consecutive frames timed for scans/s")
     p.add_argument("--real", type=Path, default=None, metavar="DIR",
                    help="real data folder (default: <repo>/../shared/data/real)")
     add_config_option(p)
@@ -150,10 +150,11 @@ def run(args: argparse.Namespace) -> int:
     sim2.simulate(start)
     first_s = time.perf_counter() - t0
     k = min(args.speed_frames, len(route) - start - 1)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(start + 1, start + 1 + k):
         sim2.simulate(i)
     per_scan = (time.perf_counter() - t0) / max(k, 1)
+    cpu_per_scan = (time.process_time() - c0) / max(k, 1)
 
     lm = semantic_kitti()
     content = {g: float(sum(lm.content.get(i, 0.0) for i in ids)) for g, ids in GROUPS.items()}
@@ -199,9 +200,11 @@ def run(args: argparse.Namespace) -> int:
         print("instances per scan: left out (sgm_odometry.semantics.extract_instances is not available)")
     print(f"generation: {1.0 / per_scan:.1f} scans/s over {k} consecutive frames (ray casting + labels, no disk, "
           f"tiles included; first frame {first_s:.2f} s incl. world set-up); target >= 10: "
-          f"{'yes' if verdict['speed_10_scans_per_s'] else 'NO'}")
+          f"{'yes' if verdict['speed_10_scans_per_s'] else 'NO'}; CPU time {1000 * cpu_per_scan:.0f} ms/scan "
+          f"(all threads; wall time depends on what else runs)")
     write_json(args.json, {"real": real, "sim": simu, "content": content, "verdict": verdict,
-                           "speed": {"scans_per_s": 1.0 / per_scan, "frames": k, "first_frame_s": first_s},
+                           "speed": {"scans_per_s": 1.0 / per_scan, "cpu_ms_per_scan": 1000 * cpu_per_scan, "frames": k,
+                                     "first_frame_s": first_s},
                            "route": route.name, "seed": args.seed, "sim_frames": [int(i) for i in picks],
                            "real_frames": [f"{s}/{f:06d}" for s, f, *_ in REAL_FRAMES if (real_dir / _[0]).is_file()]})
     return 0

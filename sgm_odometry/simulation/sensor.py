@@ -136,5 +136,6 @@ def intensity_from_reflectivity(
 ) -> NDArray[np.float32]:
     """KITTI-like intensity in [0, 1], quantised to 0.01: material reflectivity, mild incidence falloff, noise."""
     n = reflectivity.shape[0]
-    val = reflectivity * (0.85 + 0.25 * np.clip(cos_incidence, 0.0, 1.0)) + rng.normal(0.0, 0.05, n).astype(np.float32)
+    noise = rng.standard_normal(n, dtype=np.float32) * np.float32(0.05)
+    val = reflectivity * (np.float32(0.85) + np.float32(0.25) * np.clip(cos_incidence, 0.0, 1.0)) + noise
     return np.round(np.clip(val, 0.0, 0.99), 2).astype(np.float32)

@@ -201,59 +201,66 @@ class LidarSimulator:
         scene = self._scene(T[:2, 3])
         assert self._route_s is not None
         if self._rays is None:
-            self._rays = ray_grid(self.sensor)
-        dirs0, blocked, ring = self._rays
+            d_all, blocked, ring_all = ray_grid(self.sensor)
+            active = np.flatnonzero(~blocked)  # rays that can leave the ego vehicle, storage order
+            self._rays = (d_all[active], ring_all[active], (active % self.sensor.n_columns).astype(np.int64))
+        dirs0, ring, column = self._rays
         rng = np.random.default_rng([self.seed, 7, i])
         dirs = jitter_directions(dirs0, self.sensor.beam_jitter_deg, rng)
         R = T[:3, :3].astype(np.float32)
-        dw = dirs @ R.T
         rays = np.empty((dirs.shape[0], 6), dtype=np.float32)
         rays[:, :3] = T[:3, 3].astype(np.float32)
-        rays[:, 3:] = dw
-        rt = o3d.core.Tensor(rays)
+        # rotate without BLAS (its worker threads would compete with the ray caster's)
+        rays[:, 3:] = dirs[:, 0:1] * R[:, 0] + dirs[:, 1:2] * R[:, 1] + dirs[:, 2:3] * R[:, 2]
+        dw = rays[:, 3:]
         nthreads = self.settings.ray_threads
-        hit = scene.scene.cast_rays(rt, nthreads=nthreads)
+        hit = scene.scene.cast_rays(o3d.core.Tensor(rays), nthreads=nthreads)
         t_hit = hit["t_hit"].numpy()
         prim = hit["primitive_ids"].numpy()
         normals = hit["primitive_normals"].numpy()
-        valid = np.isfinite(t_hit) & ~blocked
-        sem = np.zeros(t_hit.shape[0], dtype=np.uint16)
-        inst = np.zeros(t_hit.shape[0], dtype=np.uint16)
-        refl = np.zeros(t_hit.shape[0], dtype=np.float32)
-        vi = np.flatnonzero(valid)
-        pv = prim[vi].astype(np.int64)
-        sem[vi], inst[vi], refl[vi] = scene.semantic[pv], scene.instance[pv], scene.reflectivity[pv]
-        # moving objects: a small second scene, nearest hit wins
+        # moving objects: a small second scene, nearest hit wins; only the columns whose azimuth can meet
+        # a moving object are cast (a tiny BVH still costs per ray)
         moving = self.world.moving_mesh(i * FRAME_DT_S, float(self._route_s[i]), T[:2, 3])
+        mov_rays = mov_prim = None
         if moving.n_triangles:
-            # cast only the columns whose azimuth can meet a moving object (a tiny BVH still costs per ray)
-            sub = np.flatnonzero(np.tile(self._moving_columns(moving, T), self.sensor.n_rings) & ~blocked)
+            sub = np.flatnonzero(self._moving_columns(moving, T)[column])
             dyn = o3d.t.geometry.RaycastingScene()
             dyn.add_triangles(o3d.core.Tensor(moving.vertices), o3d.core.Tensor(moving.triangles.astype(np.uint32)))
             hd = dyn.cast_rays(o3d.core.Tensor(rays[sub]), nthreads=nthreads)
             t2 = hd["t_hit"].numpy()
-            c = np.isfinite(t2) & (t2 < t_hit[sub])
+            c = t2 < t_hit[sub]  # inf (no hit) never wins
             if np.any(c):
-                closer = sub[c]
-                p2 = hd["primitive_ids"].numpy()[c].astype(np.int64)
-                t_hit[closer] = t2[c]
-                normals[closer] = hd["primitive_normals"].numpy()[c]
-                sem[closer], inst[closer], refl[closer] = moving.semantic[p2], moving.instance[p2], moving.reflectivity[p2]
-                valid[closer] = True
-        idx = np.flatnonzero(valid)
+                mov_rays = sub[c]
+                mov_prim = hd["primitive_ids"].numpy()[c].astype(np.int64)
+                t_hit[mov_rays] = t2[c]
+                normals[mov_rays] = hd["primitive_normals"].numpy()[c]
+        idx = np.flatnonzero(np.isfinite(t_hit))
+        pv = prim[idx].astype(np.int64)
+        if mov_rays is not None:
+            is_mov = np.zeros(t_hit.shape[0], dtype=bool)
+            is_mov[mov_rays] = True
+            pos_mov = np.flatnonzero(is_mov[idx])
+            pv[pos_mov] = 0  # placeholder, overwritten below
+        sem_v = scene.semantic[pv]
+        inst_v = scene.instance[pv]
+        refl_v = scene.reflectivity[pv]
+        if mov_rays is not None:
+            order = np.argsort(mov_rays)  # idx is increasing, so are mov_rays after sorting
+            mp = mov_prim[order]
+            sem_v[pos_mov], inst_v[pos_mov], refl_v[pos_mov] = moving.semantic[mp], moving.instance[mp], moving.reflectivity[mp]
         t = t_hit[idx]
         d_loc = dirs[idx]
-        cos_inc = np.abs(np.einsum("ij,ij->i", normals[idx], dw[idx])).astype(np.float32)
-        sem_v, inst_v, refl_v = sem[idx], inst[idx], refl[idx]
+        nv, dv = normals[idx], dw[idx]
+        cos_inc = np.abs(nv[:, 0] * dv[:, 0] + nv[:, 1] * dv[:, 1] + nv[:, 2] * dv[:, 2])
         g = sem_v == GROUND
         if np.any(g):
             pw = T[:3, 3][None, :2] + dw[idx[g], :2].astype(np.float64) * t[g, None]
             gc = scene.ground_class(pw)
             sem_v[g] = gc
-            refl_v[g] = np.vectorize(REFLECTIVITY.get, otypes=[np.float32])(gc) if gc.size < 8 else _refl_lut()[gc]
+            refl_v[g] = _refl_lut()[gc]
         keep = detection_mask(t, refl_v, cos_inc, self.sensor, rng)
         idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v = (a[keep] for a in (idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v))
-        r = t + rng.normal(0.0, self.sensor.range_noise_sigma_m, t.shape[0]).astype(np.float32)
+        r = t + rng.standard_normal(t.shape[0], dtype=np.float32) * np.float32(self.sensor.range_noise_sigma_m)
         xyz = d_loc * r[:, None]
         inten = intensity_from_reflectivity(refl_v, cos_inc, rng)
         far = r > self.settings.label_max_range_m
