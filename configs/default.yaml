@@ -68,6 +68,7 @@ matching:
   - 32
   attention_heads: 4
   attention_residual: true
+  attention_ffn: false
   use_shape_branch: true
   use_spatial_branch: true
   use_self_attention: true
@@ -120,6 +121,20 @@ odometry:
     convergence_criterion: 0.0001
     max_threads: 0
     correct_kitti_scan: false
+frontend:
+  use_matcher: true
+  min_instances: 6
+  min_matches: 4
+  max_coarse_fine_translation_m: 1.0
+  max_coarse_fine_rotation_deg: 3.0
+backend:
+  odometry_sigma_rot_rad: 0.002
+  odometry_sigma_trans_m: 0.02
+  loop_sigma_rot_rad: 0.01
+  loop_sigma_trans_m: 0.1
+  loop_kernel: cauchy
+  loop_kernel_param: 3.0
+  final_batch: true
 loop_closure:
   enabled: true
   keyframe_distance_m: 2.0
@@ -178,6 +193,7 @@ loop_closure:
       max_coarse_fine_translation_m: 2.0
       max_coarse_fine_rotation_deg: 5.0
       min_coarse_inliers: 5
+    max_translation_m: 10.0
     prepared_cache_size: 16
 viz:
   max_points_per_scan: 10000
@@ -186,3 +202,15 @@ viz:
   trajectory_block_frames: 100
   loop_block_edges: 50
   log_graph_edges: true
+simulation:
+  tile_size_m: 40.0
+  neighbourhood_tiles: 2
+  tile_cache: 96
+  scene_cache: 3
+  label_max_range_m: 50.0
+  stuff_instance_ids: true
+  moving_objects: true
+  range_noise_sigma_m: 0.02
+  dropout_prob: 0.01
+  detection_range_m: 55.0
+  ray_threads: 0

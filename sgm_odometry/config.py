@@ -181,6 +181,89 @@ class OdometryConfig(_Strict):
     kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
 
 
+class FrontendConfig(_Strict):
+    """Per-frame odometry decisions of the SLAM front end (pipeline.py)."""
+
+    use_matcher: bool = Field(True, description="register consecutive scans by instance matching (else KISS-ICP only)")
+    min_instances: int = Field(6, ge=3, description="fewer instances in either scan: fall back to KISS-ICP")
+    min_matches: int = Field(4, ge=3, description="fewer instance matches: fall back to KISS-ICP")
+    max_coarse_fine_translation_m: float = Field(
+        1.0, gt=0.0, description="ICP result farther than this from the instance estimate: fall back to KISS-ICP"
+    )
+    max_coarse_fine_rotation_deg: float = Field(
+        3.0, gt=0.0, description="ICP result rotated more than this from the instance estimate: fall back"
+    )
+
+
+class BackendConfig(_Strict):
+    """Pose graph (graph_backend): odometry and loop edge uncertainties, robust kernel."""
+
+    odometry_sigma_rot_rad: float = Field(0.002, gt=0.0, description="per-frame odometry rotation sigma")
+    odometry_sigma_trans_m: float = Field(0.02, gt=0.0, description="per-frame odometry translation sigma")
+    loop_sigma_rot_rad: float = Field(0.01, gt=0.0, description="loop edge rotation sigma")
+    loop_sigma_trans_m: float = Field(0.1, gt=0.0, description="loop edge translation sigma")
+    loop_kernel: Literal["cauchy", "huber", "none"] = Field("cauchy", description="robust kernel on loop edges")
+    loop_kernel_param: float = Field(3.0, gt=0.0, description="robust kernel width (whitened units; k=1 rejected true loops in tests)")
+    final_batch: bool = Field(True, description="run a batch Levenberg-Marquardt pass at the end of the run")
+
+
+class MatchingConfig(_Strict):
+    """DeepSGM instance matcher (paper §III-B..III-D; sgm_odometry/matching). Ablations: DeepSGM-1 =
+    use_shape_branch false, DeepSGM-2 = use_spatial_branch false, DeepSGM-3 = use_self_attention false,
+    DeepSGM-4 = use_cross_attention false. Keys other than the runtime ones (sinkhorn_iterations,
+    match_threshold, min_instances) define the architecture and must match the weights file."""
+
+    gcn_dims: list[int] = Field(
+        default_factory=lambda: [64, 64, 128], min_length=1, description="EdgeConv output widths (the last is each kind's feature width)"
+    )
+    gcn_aggregation: Literal["max", "sum"] = Field(
+        "max", description="EdgeConv neighbourhood aggregation (paper writes sum; max as in DGCNN is degree independent)"
+    )
+    spatial_features: Literal["raw", "yaw_invariant"] = Field(
+        "yaw_invariant",
+        description="raw: centroids as in the paper (frame dependent); yaw_invariant: distances, height differences and "
+        "angles relative to each node's neighbourhood (invariant to yaw and horizontal translation)",
+    )
+    shape_frame: Literal["sensor", "pca_yaw"] = Field(
+        "pca_yaw", description="frame of each instance's centred FPS points: sensor axes, or yawed onto its principal horizontal axis"
+    )
+    coord_scale_m: float = Field(10.0, gt=0.0, description="centroid coordinates / distances are divided by this")
+    shape_scale_m: float = Field(2.0, gt=0.0, description="centred instance points are divided by this")
+    shape_points: int = Field(128, ge=1, description="at most this many FPS points per instance enter the shape branch")
+    shape_mlp_dims: list[int] = Field(
+        default_factory=lambda: [16, 32, 64], min_length=1, description="PointNet shared-MLP widths (Linear+BN+ReLU) before max pooling"
+    )
+    tnet: bool = Field(True, description="estimate a 3x3 input transform H per instance (PointNet T-Net)")
+    tnet_dims: list[int] = Field(default_factory=lambda: [16, 32], min_length=1, description="T-Net shared-MLP widths")
+    attention_heads: int = Field(4, ge=1, description="heads of the self/cross attention (the paper uses one)")
+    attention_residual: bool = Field(
+        True, description="projected residual + LayerNorm around attention (false: the paper's plain weighted sum)"
+    )
+    attention_ffn: bool = Field(False, description="feed-forward block after each attention (with attention_residual)")
+    use_shape_branch: bool = Field(True, description="PointNet shape branch (false: DeepSGM-1)")
+    use_spatial_branch: bool = Field(True, description="spatial GCN on centroids (false: DeepSGM-2)")
+    use_self_attention: bool = Field(True, description="self-attention within a scene (false: DeepSGM-3)")
+    use_cross_attention: bool = Field(True, description="cross-attention across the scenes (false: DeepSGM-4)")
+    sinkhorn_iterations: int = Field(50, ge=1, le=1000, description="Sinkhorn iterations of the optimal matching layer")
+    match_threshold: float = Field(0.7, gt=0.0, lt=1.0, description="T: a mutual best pair is a match when P_ij > T")
+    min_instances: int = Field(3, ge=1, description="fewer instances on either side: no matches (caller falls back)")
+
+    @field_validator("gcn_dims", "shape_mlp_dims", "tnet_dims")
+    @classmethod
+    def _positive_widths(cls, v: list[int]) -> list[int]:
+        if any(d < 1 for d in v):
+            raise ValueError("layer widths must be positive")
+        return v
+
+    @field_validator("attention_heads")
+    @classmethod
+    def _heads_ok(cls, v: int, info: Any) -> int:
+        dims = info.data.get("gcn_dims")
+        if dims and dims[-1] % v:
+            raise ValueError(f"attention_heads must divide the feature width {dims[-1]} (last gcn_dims)")
+        return v
+
+
 class LoopDescriptorConfig(_Strict):
     """Rotation-invariant instance-graph descriptors for loop retrieval (loop_closure/descriptor.py)."""
 
@@ -214,6 +297,9 @@ class LoopVerifyConfig(_Strict):
 
     registration: RegistrationConfig = Field(
         default_factory=_loop_registration_default, description="RANSAC, ICP and accept thresholds used for loops"
+    )
+    max_translation_m: float = Field(
+        10.0, gt=0.0, description="reject loops whose estimated keyframe-to-keyframe distance exceeds this (protocol: a true loop is < 3 m, a non-loop > 20 m)"
     )
     prepared_cache_size: int = Field(16, ge=1, le=10000, description="keyframe clouds kept prepared for ICP (LRU)")
 
@@ -264,60 +350,22 @@ class VizConfig(_Strict):
     log_graph_edges: bool = Field(True, description="draw the instance graph's kNN edges")
 
 
-class MatchingConfig(_Strict):
-    """DeepSGM instance matcher (paper §III-B..III-D; sgm_odometry/matching). Ablations: DeepSGM-1 =
-    use_shape_branch false, DeepSGM-2 = use_spatial_branch false, DeepSGM-3 = use_self_attention false,
-    DeepSGM-4 = use_cross_attention false. Keys other than the runtime ones (sinkhorn_iterations,
-    match_threshold, min_instances) define the architecture and must match the weights file."""
+class SimulationConfig(_Strict):
+    """Procedural world + HDL-64E simulator (simulation/); the sensor geometry itself is fixed (KITTI's)."""
 
-    gcn_dims: list[int] = Field(
-        default_factory=lambda: [64, 64, 128], min_length=1, description="EdgeConv output widths (the last is each kind's feature width)"
+    tile_size_m: float = Field(40.0, ge=10.0, le=200.0, description="world tiles are generated lazily at this size")
+    neighbourhood_tiles: int = Field(2, ge=1, le=4, description="tiles around the sensor's tile in each ray-casting scene")
+    tile_cache: int = Field(96, ge=9, description="tiles kept in memory (LRU)")
+    scene_cache: int = Field(3, ge=1, description="ray-casting scenes (tile neighbourhoods) kept in memory")
+    label_max_range_m: float = Field(50.0, gt=0.0, description="points beyond get label 0 (SemanticKITTI labels <= 50 m)")
+    stuff_instance_ids: bool = Field(
+        True, description="instance ids for buildings, fences, vegetation, trunks, poles, signs too (SemanticKITTI: things only)"
     )
-    gcn_aggregation: Literal["max", "sum"] = Field(
-        "max", description="EdgeConv neighbourhood aggregation (paper writes sum; max as in DGCNN is degree independent)"
-    )
-    spatial_features: Literal["raw", "yaw_invariant"] = Field(
-        "yaw_invariant",
-        description="raw: centroids as in the paper (frame dependent); yaw_invariant: distances, height differences and "
-        "angles relative to each node's neighbourhood (invariant to yaw and horizontal translation)",
-    )
-    shape_frame: Literal["sensor", "pca_yaw"] = Field(
-        "pca_yaw", description="frame of each instance's centred FPS points: sensor axes, or yawed onto its principal horizontal axis"
-    )
-    coord_scale_m: float = Field(10.0, gt=0.0, description="centroid coordinates / distances are divided by this")
-    shape_scale_m: float = Field(2.0, gt=0.0, description="centred instance points are divided by this")
-    shape_points: int = Field(128, ge=1, description="at most this many FPS points per instance enter the shape branch")
-    shape_mlp_dims: list[int] = Field(
-        default_factory=lambda: [16, 32, 64], min_length=1, description="PointNet shared-MLP widths (Linear+BN+ReLU) before max pooling"
-    )
-    tnet: bool = Field(True, description="estimate a 3x3 input transform H per instance (PointNet T-Net)")
-    tnet_dims: list[int] = Field(default_factory=lambda: [16, 32], min_length=1, description="T-Net shared-MLP widths")
-    attention_heads: int = Field(4, ge=1, description="heads of the self/cross attention (the paper uses one)")
-    attention_residual: bool = Field(
-        True, description="residual + LayerNorm + feed-forward around attention (false: the paper's plain weighted sum)"
-    )
-    use_shape_branch: bool = Field(True, description="PointNet shape branch (false: DeepSGM-1)")
-    use_spatial_branch: bool = Field(True, description="spatial GCN on centroids (false: DeepSGM-2)")
-    use_self_attention: bool = Field(True, description="self-attention within a scene (false: DeepSGM-3)")
-    use_cross_attention: bool = Field(True, description="cross-attention across the scenes (false: DeepSGM-4)")
-    sinkhorn_iterations: int = Field(50, ge=1, le=1000, description="Sinkhorn iterations of the optimal matching layer")
-    match_threshold: float = Field(0.7, gt=0.0, lt=1.0, description="T: a mutual best pair is a match when P_ij > T")
-    min_instances: int = Field(3, ge=1, description="fewer instances on either side: no matches (caller falls back)")
-
-    @field_validator("gcn_dims", "shape_mlp_dims", "tnet_dims")
-    @classmethod
-    def _positive_widths(cls, v: list[int]) -> list[int]:
-        if any(d < 1 for d in v):
-            raise ValueError("layer widths must be positive")
-        return v
-
-    @field_validator("attention_heads")
-    @classmethod
-    def _heads_ok(cls, v: int, info: Any) -> int:
-        dims = info.data.get("gcn_dims")
-        if dims and dims[-1] % v:
-            raise ValueError(f"attention_heads must divide the feature width {dims[-1]} (last gcn_dims)")
-        return v
+    moving_objects: bool = Field(True, description="moving vehicles and pedestrians (ids 252-259)")
+    range_noise_sigma_m: float = Field(0.02, ge=0.0, le=1.0, description="Gaussian range noise")
+    dropout_prob: float = Field(0.01, ge=0.0, lt=1.0, description="random loss of returns")
+    detection_range_m: float = Field(55.0, gt=0.0, description="range of 50 % detection for reflectivity 0.3 head-on")
+    ray_threads: int = Field(0, ge=0, description="ray-casting threads (0: all cores)")
 
 
 class Config(_Strict):
@@ -328,8 +376,11 @@ class Config(_Strict):
     matching: MatchingConfig = Field(default_factory=MatchingConfig)
     registration: RegistrationConfig = Field(default_factory=RegistrationConfig)
     odometry: OdometryConfig = Field(default_factory=OdometryConfig)
+    frontend: FrontendConfig = Field(default_factory=FrontendConfig)
+    backend: BackendConfig = Field(default_factory=BackendConfig)
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     viz: VizConfig = Field(default_factory=VizConfig)
+    simulation: SimulationConfig = Field(default_factory=SimulationConfig)
 
 
 # --------------------------------------------------------------------------------------------------

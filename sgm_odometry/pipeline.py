@@ -1,0 +1,312 @@
+"""SlamPipeline: DeepSGM odometry with KISS-ICP fallback, loop closure and a pose graph.
+
+Per scan (the verbs of :meth:`SlamPipeline.process`):
+
+1. ``extract``: semantic instances and their kNN graph (``semantics``).
+2. ``match``: instances of the current scan against the previous scan (an :class:`InstanceMatcher`:
+   DeepSGM, or any other correspondence source).
+3. ``register``: robust SVD on matched centroids gives ``T_prev_curr``; it seeds the fine ICP, which is
+   KISS-ICP's scan-to-local-map registration. When there are too few instances or matches, the coarse step
+   fails, or the ICP result leaves the instance estimate (quality check), KISS-ICP runs from its own
+   constant-velocity prediction instead (the fallback). Either way KISS-ICP's local map and motion model are
+   updated at the chosen pose, so switching is seamless.
+4. ``close_loops``: keyframes go to a loop closer (``loop_closure``) whose accepted loops become robust
+   between-factors.
+5. ``optimise``: odometry edges every frame, iSAM2 when a loop is added, batch LM at the end
+   (``graph_backend``).
+
+The pipeline never imports rerun: it talks to a :class:`~sgm_odometry.viz.protocol.FrameLogger`.
+Frames: ``T_world_lidar`` poses, world = LiDAR frame of the first processed scan.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sgm_odometry.config import Config
+from sgm_odometry.geometry.se3 import rotation_angle_rad, se3_inverse
+from sgm_odometry.types import InstanceGraph, Instances, Matches, Scan
+
+log = logging.getLogger(__name__)
+
+PATH_DEEPSGM = "deepsgm"
+PATH_KISS = "kiss_icp"
+
+
+class InstanceMatcher(Protocol):
+    """Anything that matches instance sets: ``pairs`` rows are (index in x, index in y)."""
+
+    def match(self, inst_x: Instances, graph_x: InstanceGraph, inst_y: Instances, graph_y: InstanceGraph) -> Matches:
+        ...
+
+
+@dataclass(frozen=True)
+class LoopDecision:
+    """One loop-closure decision reported by a loop closer.
+
+    ``T_match_query`` maps points of the query (current) scan into the matched keyframe's scan.
+    """
+
+    query_frame: int
+    match_frame: int
+    accepted: bool
+    score: float
+    n_matches: int
+    reason: str
+    T_match_query: NDArray[np.float64] | None = None
+
+
+class LoopCloser(Protocol):
+    """Keyframe bookkeeping + loop detection + verification (implemented in ``loop_closure``)."""
+
+    def add_frame(
+        self, scan: Scan, instances: Instances, graph: InstanceGraph, T_world_lidar: NDArray[np.float64]
+    ) -> tuple[bool, list[LoopDecision]]:
+        """Offer a processed frame; returns (became a keyframe, loop decisions made for it)."""
+        ...
+
+
+@dataclass
+class FrameResult:
+    """What the pipeline did with one scan (one row of stats.csv)."""
+
+    frame_index: int
+    T_world_lidar: NDArray[np.float64]
+    path: str
+    reason: str
+    n_points: int
+    n_instances: int
+    n_matches: int = 0
+    n_inliers: int = 0
+    keyframe: bool = False
+    loops: list[LoopDecision] = field(default_factory=list)
+    times_ms: dict[str, float] = field(default_factory=dict)
+    matches: Matches | None = None
+
+    def stats_row(self, timestamp_s: float | None) -> dict[str, Any]:
+        row: dict[str, Any] = {
+            "timestamp_s": "" if timestamp_s is None else timestamp_s,
+            "path": self.path,
+            "reason": self.reason,
+            "n_points": self.n_points,
+            "n_instances": self.n_instances,
+            "n_matches": self.n_matches,
+            "n_inliers": self.n_inliers,
+            "keyframe": self.keyframe,
+            "loop_candidates": len(self.loops),
+            "loops_accepted": sum(d.accepted for d in self.loops),
+        }
+        row.update({f"t_{k}_ms": v for k, v in self.times_ms.items()})
+        return row
+
+
+class _Timer:
+    def __init__(self) -> None:
+        self.ms: dict[str, float] = {}
+        self._t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.ms[name] = self.ms.get(name, 0.0) + (now - self._t) * 1e3
+        self._t = now
+
+
+def _rot_deg(T: NDArray[np.float64]) -> float:
+    return float(np.degrees(rotation_angle_rad(T[:3, :3])))
+
+
+class SlamPipeline:
+    """Processes scans in order; see the module docstring.
+
+    Args:
+        config: resolved configuration.
+        matcher: instance matcher for odometry (None: KISS-ICP only, reported per frame).
+        loop_closer: loop closer (None: odometry only).
+        pose_graph_factory: builds the backend (``graph_backend.PoseGraph``); None: no pose graph.
+        logger: FrameLogger for rerun (None: nothing is logged).
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        matcher: InstanceMatcher | None = None,
+        loop_closer: LoopCloser | None = None,
+        pose_graph_factory: Callable[[], Any] | None = None,
+        logger: Any | None = None,
+    ) -> None:
+        self.config = config
+        self.matcher = matcher if config.frontend.use_matcher else None
+        self.loop_closer = loop_closer
+        self._graph_factory = pose_graph_factory
+        self.logger = logger
+        self._kiss: Any | None = None
+        self._graph: Any | None = None
+        self._prev: tuple[int, Instances, InstanceGraph, NDArray[np.float64]] | None = None
+        self.loops_accepted: list[LoopDecision] = []
+        self._graph_dirty = False
+
+    # ------------------------------------------------------------------ state
+    def _ensure_components(self, T_world_lidar_initial: NDArray[np.float64] | None) -> None:
+        if self._kiss is None:
+            from sgm_odometry.registration.kiss import KissOdometry
+
+            self._kiss = KissOdometry(self.config.odometry.kiss_icp, T_world_lidar_initial)
+        if self._graph is None and self._graph_factory is not None:
+            self._graph = self._graph_factory()
+
+    def restore(
+        self, frames: NDArray[np.int64], poses: NDArray[np.float64], scans: Callable[[int], Scan], n_map_frames: int = 20
+    ) -> None:
+        """Rebuild state after an interrupted run: odometry edges for all frames, and KISS-ICP's local map and
+        motion model from the last ``n_map_frames`` scans at their recorded poses."""
+        if len(frames) == 0:
+            return
+        self._ensure_components(poses[0])
+        assert self._kiss is not None
+        self._kiss.reset(poses[max(0, len(frames) - n_map_frames)])
+        for k in range(max(0, len(frames) - n_map_frames), len(frames)):
+            self._kiss.correct(poses[k], points=scans(int(frames[k])).points)
+        if self._graph is not None:
+            self._graph.add_first_pose(int(frames[0]), poses[0])
+            for k in range(1, len(frames)):
+                self._add_odometry_edge(int(frames[k - 1]), int(frames[k]), poses[k - 1], poses[k])
+        last = scans(int(frames[-1]))
+        inst, graph = self._extract(last)
+        self._prev = (int(frames[-1]), inst, graph, poses[-1])
+
+    # ------------------------------------------------------------------ verbs
+    def _extract(self, scan: Scan) -> tuple[Instances, InstanceGraph]:
+        from sgm_odometry.semantics import build_graph, extract_instances
+
+        cfg = self.config.semantics
+        if not scan.has_labels:
+            inst = Instances.empty(tuple(cfg.classes), cfg.fps_points, scan.frame_index)
+        else:
+            inst = extract_instances(scan, cfg)
+        return inst, build_graph(inst, cfg.graph_knn)
+
+    def _coarse(
+        self, inst: Instances, graph: InstanceGraph
+    ) -> tuple[NDArray[np.float64] | None, str, int, int, Matches | None]:
+        """Instance-based ``T_prev_curr`` or None with the reason; also (n_matches, n_inliers, matches)."""
+        fe = self.config.frontend
+        if self._prev is None:
+            return None, "first frame", 0, 0, None
+        if self.matcher is None:
+            return None, "no matcher", 0, 0, None
+        _, prev_inst, prev_graph, _ = self._prev
+        if len(inst) < fe.min_instances or len(prev_inst) < fe.min_instances:
+            return None, f"too few instances ({len(prev_inst)} -> {len(inst)})", 0, 0, None
+        from sgm_odometry.registration.coarse import register_instances
+
+        matches = self.matcher.match(inst, graph, prev_inst, prev_graph)
+        if len(matches) < fe.min_matches:
+            return None, f"too few matches ({len(matches)})", len(matches), 0, matches
+        coarse = register_instances(inst, prev_inst, matches, self.config.registration.coarse)
+        if not coarse.success:
+            return None, f"coarse failed: {coarse.reason}", len(matches), coarse.n_inliers, matches
+        return coarse.T_target_source, "", len(matches), coarse.n_inliers, matches
+
+    def process(self, scan: Scan) -> FrameResult:
+        """Register one scan, update the map, keyframes, loops and the pose graph."""
+        timer = _Timer()
+        inst, graph = self._extract(scan)
+        timer.lap("instances")
+        T_prev_curr, reason, n_matches, n_inliers, matches = self._coarse(inst, graph)
+        timer.lap("match")
+        self._ensure_components(None)
+        assert self._kiss is not None
+        path = PATH_KISS
+        if T_prev_curr is not None and self._prev is not None:
+            T_init = self._prev[3] @ T_prev_curr
+            est = self._kiss.estimate(scan.points, initial_guess=T_init)
+            dev = se3_inverse(T_init) @ est.T_world_lidar
+            fe = self.config.frontend
+            dt, dr = float(np.linalg.norm(dev[:3, 3])), _rot_deg(dev)
+            if dt <= fe.max_coarse_fine_translation_m and dr <= fe.max_coarse_fine_rotation_deg:
+                path = PATH_DEEPSGM
+            else:
+                reason = f"ICP left the instance estimate ({dt:.2f} m, {dr:.1f} deg)"
+                est = self._kiss.estimate(scan.points)
+        else:
+            est = self._kiss.estimate(scan.points)
+        self._kiss.commit(est)
+        T_world_lidar = np.asarray(est.T_world_lidar, dtype=np.float64)
+        timer.lap("register")
+
+        keyframe, decisions = False, []
+        if self.loop_closer is not None:
+            keyframe, decisions = self.loop_closer.add_frame(scan, inst, graph, T_world_lidar)
+        timer.lap("loop")
+
+        self._update_graph(scan.frame_index, T_world_lidar, decisions)
+        timer.lap("backend")
+        self._prev = (scan.frame_index, inst, graph, T_world_lidar)
+        times = dict(timer.ms)
+        times["total"] = sum(times.values())
+        return FrameResult(
+            frame_index=scan.frame_index,
+            T_world_lidar=T_world_lidar,
+            path=path,
+            reason=reason,
+            n_points=len(scan),
+            n_instances=len(inst),
+            n_matches=n_matches,
+            n_inliers=n_inliers,
+            keyframe=keyframe,
+            loops=decisions,
+            times_ms=times,
+            matches=matches,
+        )
+
+    # ------------------------------------------------------------------ backend
+    def _sigmas(self, loop: bool) -> NDArray[np.float64]:
+        from graph_backend.noise import pose3_sigmas
+
+        b = self.config.backend
+        if loop:
+            return pose3_sigmas(rot_rad=b.loop_sigma_rot_rad, trans_m=b.loop_sigma_trans_m)
+        return pose3_sigmas(rot_rad=b.odometry_sigma_rot_rad, trans_m=b.odometry_sigma_trans_m)
+
+    def _add_odometry_edge(self, i: int, j: int, T_world_i: NDArray[np.float64], T_world_j: NDArray[np.float64]) -> None:
+        assert self._graph is not None
+        self._graph.add_odometry(i, j, se3_inverse(T_world_i) @ T_world_j, self._sigmas(loop=False))
+
+    def _update_graph(self, frame: int, T_world_lidar: NDArray[np.float64], decisions: list[LoopDecision]) -> None:
+        if self._graph is None:
+            return
+        if self._prev is None:
+            self._graph.add_first_pose(frame, T_world_lidar)
+        else:
+            self._add_odometry_edge(self._prev[0], frame, self._prev[3], T_world_lidar)
+        b = self.config.backend
+        for d in decisions:
+            if d.accepted and d.T_match_query is not None:
+                self._graph.add_loop(
+                    d.match_frame, d.query_frame, d.T_match_query, self._sigmas(loop=True),
+                    kernel=b.loop_kernel, kernel_param=b.loop_kernel_param,
+                )
+                self.loops_accepted.append(d)
+                self._graph_dirty = True
+        if self._graph_dirty:
+            self._graph.update(return_poses=False)
+            self._graph_dirty = False
+
+    def optimised_trajectory(self, final: bool = False) -> tuple[NDArray[np.int64], NDArray[np.float64]] | None:
+        """(frame indices, (N,4,4) optimised ``T_world_lidar``), or None without a pose graph.
+
+        ``final``: run iSAM2 on what is pending and, if configured, a batch Levenberg-Marquardt pass.
+        """
+        if self._graph is None:
+            return None
+        poses = self._graph.update()
+        if final and self.config.backend.final_batch and self.loops_accepted:
+            poses = self._graph.optimize_batch()
+        return np.asarray(self._graph.keys(), dtype=np.int64), np.asarray(poses)

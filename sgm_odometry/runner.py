@@ -1,0 +1,219 @@
+"""Run the SLAM pipeline over a whole sequence: components from config, incremental outputs, resume.
+
+Used by ``sgm-odometry run``, ``demo`` and ``bench slam``. Library code: it reports progress through a
+callback and never prints.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sgm_odometry.config import Config, dump_config, load_config
+from sgm_odometry.datasets.base import Dataset
+from sgm_odometry.errors import DataError, RunError
+from sgm_odometry.io.loops_csv import LoopRecord
+from sgm_odometry.pipeline import FrameResult, InstanceMatcher, LoopCloser, SlamPipeline
+from sgm_odometry.run_output import RunWriter, make_run_dir, read_resume_state
+
+log = logging.getLogger(__name__)
+
+ProgressFn = Callable[[int, int, FrameResult | None], None]
+
+
+@dataclass
+class RunSummary:
+    """Figures of one run (the CLI prints them and writes them as JSON)."""
+
+    run_dir: Path
+    frames: int
+    frames_skipped: int
+    fallback_frames: int
+    wall_s: float
+    fps: float
+    per_frame_ms_median: float
+    loops_accepted: int
+    loops_rejected: int
+    frame_indices: NDArray[np.int64]
+    odometry_poses_lidar: NDArray[np.float64]
+    optimised_poses_lidar: NDArray[np.float64] | None
+    interrupted: bool = False
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "run_dir": str(self.run_dir),
+            "frames": self.frames,
+            "frames_skipped": self.frames_skipped,
+            "fallback_frames": self.fallback_frames,
+            "wall_s": self.wall_s,
+            "fps": self.fps,
+            "per_frame_ms_median": self.per_frame_ms_median,
+            "loops_accepted": self.loops_accepted,
+            "loops_rejected": self.loops_rejected,
+            "interrupted": self.interrupted,
+            **self.extra,
+        }
+
+
+def make_matcher(config: Config) -> InstanceMatcher | None:
+    """The instance matcher for odometry, or None (KISS-ICP only) when no trained weights are available."""
+    if not config.frontend.use_matcher:
+        return None
+    try:
+        from sgm_odometry.matching import make_matcher as _make
+    except ImportError:
+        log.warning("no instance matcher available: odometry runs on KISS-ICP only")
+        return None
+    return _make(config)
+
+
+def make_loop_closer(config: Config, matcher: InstanceMatcher | None) -> LoopCloser | None:
+    """The loop closer from config (None when disabled or not available)."""
+    try:
+        from sgm_odometry.loop_closure import make_loop_closer as _make
+    except ImportError:
+        log.warning("loop closure not available: odometry only")
+        return None
+    return _make(config, matcher)
+
+
+def make_pose_graph(config: Config) -> Callable[[], Any]:
+    def factory() -> Any:
+        from graph_backend import PoseGraph
+
+        return PoseGraph()
+
+    return factory
+
+
+def _check_config_for_resume(run_dir: Path, config: Config) -> None:
+    stored = load_config(run_dir / "config.yaml")
+    if stored != config:
+        raise RunError(
+            f"{run_dir / 'config.yaml'}: the run was started with another config; resume with the same --config "
+            "or start a new run"
+        )
+
+
+def run_sequence(
+    dataset: Dataset,
+    config: Config,
+    out: Path | None,
+    runs_base: Path = Path("runs"),
+    resume: bool = False,
+    logger_factory: Callable[[Path], Any] | None = None,
+    progress: ProgressFn | None = None,
+    max_frames: int | None = None,
+) -> RunSummary:
+    """Process every frame of ``dataset`` (or the first ``max_frames``) and write the run directory.
+
+    Corrupt or unreadable scans midway are skipped: the frame is recorded in stats.csv with path ``skipped``
+    and the reason, and the odometry continues from the next scan (KISS-ICP's motion model bridges the gap).
+    Ctrl-C stops cleanly: everything written so far stays valid and ``resume=True`` continues.
+    ``logger_factory(run_dir)`` builds the FrameLogger (e.g. a rerun recording in the run directory).
+    """
+    run_dir = make_run_dir(out, runs_base, resume=resume)
+    state = read_resume_state(run_dir) if resume else None
+    if resume:
+        _check_config_for_resume(run_dir, config)
+    else:
+        (run_dir / "config.yaml").write_text(dump_config(config))
+    frames = dataset.frame_indices if max_frames is None else dataset.frame_indices[:max_frames]
+    indexed = not (len(frames) and frames[0] == 0 and np.all(np.diff(frames) == 1))
+    writer = RunWriter(run_dir, dataset.calib, indexed=indexed, resume=state)
+    logger = logger_factory(run_dir) if logger_factory is not None else None
+    matcher = make_matcher(config)
+    pipeline = SlamPipeline(
+        config,
+        matcher=matcher,
+        loop_closer=make_loop_closer(config, matcher),
+        pose_graph_factory=make_pose_graph(config),
+        logger=logger,
+    )
+    done = set(writer.frames_written)
+    if state is not None and len(state.frame_indices):
+        pipeline.restore(state.frame_indices, state.poses_lidar, dataset.scan)
+    todo = [int(f) for f in frames if int(f) not in done]
+    fallback = sum(1 for r in (state.stats_rows if state else []) if r.get("path") == "kiss_icp")
+    skipped = 0
+    rejected = 0
+    totals_ms: list[float] = []
+    t0 = time.perf_counter()
+    interrupted = False
+    try:
+        for k, frame in enumerate(todo):
+            try:
+                scan = dataset.scan(frame)
+            except DataError as err:
+                log.warning("frame %06d skipped: %s", frame, err)
+                skipped += 1
+                if progress:
+                    progress(k + 1, len(todo), None)
+                continue
+            res = pipeline.process(scan)
+            writer.write_frame(frame, res.T_world_lidar, res.stats_row(scan.timestamp_s))
+            for d in res.loops:
+                writer.loops.write(
+                    LoopRecord(d.query_frame, d.match_frame, d.accepted, d.score, d.n_matches, d.reason, d.T_match_query)
+                )
+                rejected += not d.accepted
+            if res.loops and any(d.accepted for d in res.loops):
+                opt = pipeline.optimised_trajectory()
+                if opt is not None:
+                    writer.write_optimised(*opt)
+            fallback += res.path == "kiss_icp"
+            totals_ms.append(res.times_ms.get("total", 0.0))
+            if logger is not None:
+                _log_frame(logger, scan, res)
+            if progress:
+                progress(k + 1, len(todo), res)
+    except KeyboardInterrupt:
+        interrupted = True
+        log.warning("interrupted: partial output in %s is valid; continue with --resume", run_dir)
+    wall = time.perf_counter() - t0
+    opt = pipeline.optimised_trajectory(final=not interrupted)
+    if opt is not None and len(opt[0]):
+        writer.write_optimised(*opt)
+    writer.close()
+    if logger is not None:
+        if opt is not None and len(opt[0]):
+            logger.log_optimized_trajectory(int(opt[0][-1]), opt[1])
+        logger.close()
+    frames_done = np.array(writer.frames_written, dtype=np.int64)
+    from sgm_odometry.io.poses import read_kitti_poses
+
+    odo = read_kitti_poses(run_dir / "odometry_lidar_kitti.txt", frame="lidar", validate=False).poses if len(frames_done) else np.zeros((0, 4, 4))
+    summary = RunSummary(
+        run_dir=run_dir,
+        frames=int(len(frames_done)),
+        frames_skipped=skipped,
+        fallback_frames=int(fallback),
+        wall_s=wall,
+        fps=(len(totals_ms) / wall) if wall > 0 else 0.0,
+        per_frame_ms_median=float(np.median(totals_ms)) if totals_ms else 0.0,
+        loops_accepted=len(pipeline.loops_accepted),
+        loops_rejected=rejected,
+        frame_indices=frames_done,
+        odometry_poses_lidar=odo,
+        optimised_poses_lidar=None if opt is None else opt[1],
+        interrupted=interrupted,
+    )
+    (run_dir / "summary.json").write_text(json.dumps(summary.to_json(), indent=2) + "\n")
+    return summary
+
+
+def _log_frame(logger: Any, scan: Any, res: FrameResult) -> None:
+    logger.log_frame(res.frame_index, res.T_world_lidar, scan.xyz, scan.semantic_raw, scan.timestamp_s)
+    logger.log_scalars(
+        res.frame_index,
+        {**{f"time/{k}_ms": v for k, v in res.times_ms.items()}, "count/instances": res.n_instances, "count/matches": res.n_matches},
+    )
