@@ -7,7 +7,7 @@ are concatenated into F; affinity A = F_X W F_Y^T / sqrt(D); a learned dustbin s
 
 Beyond the paper (all switchable in :class:`~sgm_odometry.config.MatchingConfig`):
   * EdgeConv aggregates with max (DGCNN) by default; the paper's sum is ``gcn_aggregation: sum``.
-  * attention: multi-head, scaled by 1/sqrt(d), residual + LayerNorm + feed-forward (the paper's plain
+  * attention: multi-head, scaled by 1/sqrt(d), residual + LayerNorm (+ optional feed-forward) (the paper's plain
     weighted sum replaces each feature by a mixture of the *other* scene's features, so an instance loses
     its own identity after cross-attention; ``attention_residual: false`` gives the paper's form).
   * affinity divided by sqrt(D); W starts as the identity.
@@ -110,9 +110,11 @@ class LinearBNAct(nn.Module):
 def gather_neighbors(x: Tensor, neighbors: Tensor) -> Tensor:
     """x (B, L, C), neighbors (B, L, k) with -1 padding -> (B, L, k, C) neighbour features (0 for padding)."""
     bsz, length, k = neighbors.shape
-    idx = neighbors.clamp_min(0).reshape(bsz, length * k, 1).expand(-1, -1, x.shape[-1])
-    out = torch.gather(x, 1, idx).view(bsz, length, k, x.shape[-1])
-    return out * (neighbors >= 0)[..., None].to(x.dtype)
+    c = x.shape[-1]
+    offset = torch.arange(bsz, device=neighbors.device)[:, None, None] * x.shape[1]
+    flat = (neighbors.clamp_min(0) + offset).reshape(-1)
+    out = x.reshape(-1, c).index_select(0, flat).view(bsz, length, k, c)  # much faster than gather on CPU
+    return out * (neighbors >= 0)[..., None].to(x.dtype)  # (x finite by construction; mul is faster than masked_fill)
 
 
 class EdgeConvGCN(nn.Module):
@@ -136,18 +138,42 @@ class EdgeConvGCN(nn.Module):
         m = edge_mask[..., None]
         if self.aggregation == "sum":
             return e.masked_fill(~m, 0.0).sum(2)
-        neg = torch.finfo(e.dtype).min
-        out = torch.where(m, e, torch.full((), neg, dtype=e.dtype, device=e.device)).amax(2)
+        out = (e + self._edge_bias(edge_mask, e.dtype, -1.0)).amax(2)
         return torch.where(edge_mask.any(2, keepdim=True), out, torch.zeros((), dtype=e.dtype, device=e.device))
+
+    @staticmethod
+    def _edge_bias(edge_mask: Tensor, dtype: torch.dtype, sign: float) -> Tensor:
+        """(B, L, k, 1) additive mask: 0 on edges, sign * huge elsewhere (cheaper than a full where)."""
+        huge = torch.finfo(dtype).max / 4
+        return ((~edge_mask).to(dtype) * (sign * huge))[..., None]
+
+    def _edge_layer(self, layer: LinearBNAct, h: Tensor, neighbors: Tensor, edge_mask: Tensor) -> Tensor:
+        """phi([h_i, h_i - h_j]) aggregated over j, via W [h_i; h_i - h_j] = (W1 + W2) h_i - W2 h_j: the
+        matrix products run per node, not per edge (same result as building the edge tensor)."""
+        c = h.shape[-1]
+        if self.training:
+            w = layer.linear.weight
+            a = h @ (w[:, :c] + w[:, c:]).t()  # (B, L, C_out)
+            b = h @ w[:, c:].t()
+            e = a[:, :, None, :] - gather_neighbors(b, neighbors)
+            return self._aggregate(layer._act(layer.bn(e, edge_mask)), edge_mask)
+        w, bias = layer.folded()
+        a = torch.addmm(bias, h.reshape(-1, c), (w[:, :c] + w[:, c:]).t()).view(*h.shape[:-1], -1)
+        b = (h.reshape(-1, c) @ w[:, c:].t()).view(*h.shape[:-1], -1)
+        bj = gather_neighbors(b, neighbors)
+        if self.aggregation == "sum":
+            return self._aggregate(layer._act(a[:, :, None, :] - bj, inplace=True), edge_mask)
+        # max_j act(a_i - b_j) = act(a_i - min_j b_j): the activation is monotone
+        bmin = (bj + self._edge_bias(edge_mask, h.dtype, 1.0)).amin(2)
+        out = layer._act(a - bmin, inplace=True)
+        return torch.where(edge_mask.any(2, keepdim=True), out, torch.zeros((), dtype=h.dtype, device=h.device))
 
     def forward(self, edge_input: Tensor, neighbors: Tensor, node_mask: Tensor) -> Tensor:
         """edge_input (B, L, k, C_e), neighbors (B, L, k), node_mask (B, L) -> (B, L, dims[-1])."""
         edge_mask = (neighbors >= 0) & node_mask[..., None]
         h = self._aggregate(self.layers[0](edge_input, edge_mask), edge_mask)
         for layer in self.layers[1:]:
-            hj = gather_neighbors(h, neighbors)
-            hi = h[:, :, None, :].expand_as(hj)
-            h = self._aggregate(layer(torch.cat([hi, hi - hj], -1), edge_mask), edge_mask)
+            h = self._edge_layer(layer, h, neighbors, edge_mask)  # type: ignore[arg-type]
         return h.masked_fill(~node_mask[..., None], 0.0)
 
 
@@ -276,17 +302,19 @@ class AttentionLayer(nn.Module):
     a feed-forward block; without, the output is the plain weighted sum of values as in the paper.
     """
 
-    def __init__(self, dim: int, heads: int, residual: bool) -> None:
+    def __init__(self, dim: int, heads: int, residual: bool, ffn: bool = False) -> None:
         super().__init__()
         self.heads = heads
         self.q = nn.Linear(dim, dim)
         self.kv = nn.Linear(dim, 2 * dim)
         self.residual = residual
+        self.ffn: nn.Sequential | None = None
         if residual:
             self.proj = nn.Linear(dim, dim)
             self.norm1 = nn.LayerNorm(dim)
-            self.ffn = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(), nn.Linear(2 * dim, dim))
-            self.norm2 = nn.LayerNorm(dim)
+            if ffn:
+                self.ffn = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(), nn.Linear(2 * dim, dim))
+                self.norm2 = nn.LayerNorm(dim)
 
     def forward(self, x: Tensor, x_mask: Tensor, src: Tensor, src_mask: Tensor) -> Tensor:
         bsz, length, dim = x.shape
@@ -295,13 +323,15 @@ class AttentionLayer(nn.Module):
         dh = dim // h
         q = self.q(x).view(bsz, length, h, dh).transpose(1, 2)
         k, v = self.kv(src).view(bsz, s_len, 2, h, dh).permute(2, 0, 3, 1, 4)
-        logits = torch.matmul(q, k.transpose(-1, -2)) / math.sqrt(dh)  # (B, h, L, S)
-        neg = torch.finfo(logits.dtype).min
-        logits = logits.masked_fill(~src_mask[:, None, None, :], neg)
-        msg = torch.matmul(torch.softmax(logits, -1), v).transpose(1, 2).reshape(bsz, length, dim)
+        # softmax(q k^T / sqrt(dh) + bias) v; bias -1e9 on padded keys: exp underflows to exactly 0, and a
+        # source without any real key still gives finite (uniform) weights instead of NaN
+        bias = ((~src_mask).to(q.dtype) * -1e9)[:, None, None, :]
+        msg = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)  # (B, h, L, dh)
+        msg = msg.transpose(1, 2).reshape(bsz, length, dim)
         if self.residual:
             out = self.norm1(x + self.proj(msg))
-            out = self.norm2(out + self.ffn(out))
+            if self.ffn is not None:
+                out = self.norm2(out + self.ffn(out))
         else:
             out = msg
         return out.masked_fill(~x_mask[..., None], 0.0)
@@ -366,9 +396,9 @@ class DeepSGM(nn.Module):
         self.cross_attention = nn.ModuleDict()
         for kind in self.kinds:
             if cfg.use_self_attention:
-                self.self_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual)
+                self.self_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual, cfg.attention_ffn)
             if cfg.use_cross_attention:
-                self.cross_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual)
+                self.cross_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual, cfg.attention_ffn)
         feat = self.dim * len(self.kinds)
         self.feature_dim = feat
         self.affinity = nn.Parameter(torch.eye(feat))
@@ -396,20 +426,20 @@ class DeepSGM(nn.Module):
         bsz, m, n = x.batch_size, x.max_instances, y.max_instances
         if y.batch_size != bsz:
             raise ValueError(f"batch sizes differ: {bsz} and {y.batch_size}")
-        enc = self.encode(_stack_sides(x, y))
-        mx, my = x.mask, y.mask
-        fx_all, fy_all = [], []
+        both = _stack_sides(x, y)  # rows [0, B) are the X scenes, [B, 2B) the Y scenes
+        enc = self.encode(both)
+        mask = both.mask
+        swap = torch.cat([mask[bsz:], mask[:bsz]], 0)
+        feats = []
         for kind in self.kinds:
-            fx, fy = enc[kind][:bsz, :m], enc[kind][bsz:, :n]
-            if kind in self.self_attention:
-                att = self.self_attention[kind]
-                fx, fy = att(fx, mx, fx, mx), att(fy, my, fy, my)
-            if kind in self.cross_attention:
-                att = self.cross_attention[kind]
-                fx, fy = att(fx, mx, fy, my), att(fy, my, fx, mx)
-            fx_all.append(fx)
-            fy_all.append(fy)
-        return torch.cat(fx_all, -1), torch.cat(fy_all, -1)
+            f = enc[kind]
+            if kind in self.self_attention:  # each scene attends to itself
+                f = self.self_attention[kind](f, mask, f, mask)
+            if kind in self.cross_attention:  # X attends to Y and Y to X, from the same (self) features
+                f = self.cross_attention[kind](f, mask, torch.cat([f[bsz:], f[:bsz]], 0), swap)
+            feats.append(f)
+        out = torch.cat(feats, -1)
+        return out[:bsz, :m], out[bsz:, :n]
 
     def scores(self, fx: Tensor, fy: Tensor) -> Tensor:
         """Affinity A = F_X W F_Y^T / sqrt(D), (B, M, N)."""

@@ -1,6 +1,5 @@
 import math
 
-import numpy as np
 import pytest
 import torch
 
@@ -35,33 +34,42 @@ def test_loss_gradient_is_finite_with_padding() -> None:
     assert torch.isfinite(loss) and torch.isfinite(s.grad).all()
 
 
-def test_model_overfits_a_small_synthetic_problem() -> None:
-    """Rotated (any yaw) + translated copies with 20 % dropped and 20 % new instances: the loss falls and
-    the assignment becomes right. Held-out pairs improve too, so this is learning, not only memory."""
-    torch.manual_seed(0)
-    train = pairs(10, (20, 24, 28, 22))
-    held = pairs(11, (24, 26))
-    bx, by, t = batch(train)
-    hx, hy, ht = batch(held)
-    model = small_model(seed=1)
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    model.eval()
-    with torch.no_grad():
-        loss0 = float(matching_loss(model(bx, by), t))
-        held_acc0 = float(match_accuracy(model(hx, hy), ht))
+def _train(model: torch.nn.Module, batches, steps: int, lr: float = 3e-3) -> None:
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
     model.train()
-    for _ in range(40):
+    for it in range(steps):
+        bx, by, t = batches(it)
         loss = matching_loss(model(bx, by), t)
         opt.zero_grad()
         loss.backward()
         opt.step()
     model.eval()
+
+
+def _evaluate(model: torch.nn.Module, bx, by, t) -> tuple[float, float]:
+    model.eval()
     with torch.no_grad():
         out = model(bx, by)
-        loss1 = float(matching_loss(out, t))
-        acc = float(match_accuracy(out, t))
-        held_acc = float(match_accuracy(model(hx, hy), ht))
+    return float(matching_loss(out, t)), float(match_accuracy(out, t))
+
+
+def test_model_overfits_a_small_synthetic_problem() -> None:
+    """Rotated (any yaw) + translated copies with 20 % dropped and 20 % new instances."""
+    train = batch(pairs(10, (20, 24, 28, 22)))
+    model = small_model(seed=1)
+    loss0, _ = _evaluate(model, *train)
+    _train(model, lambda it: train, 40)
+    loss1, acc = _evaluate(model, *train)
     assert loss1 < 0.3 * loss0, (loss0, loss1)
     assert acc >= 0.95, acc
-    # 4 training pairs do not make a matcher, but what is learnt must carry over to unseen pairs
-    assert held_acc >= held_acc0 + 0.05, (held_acc0, held_acc)
+
+
+def test_model_learns_matching_that_carries_over_to_unseen_pairs() -> None:
+    """Fresh random pairs every step; the loss and accuracy on held-out pairs show learning, not memory."""
+    held = batch(pairs(11, (24, 26, 22, 25)))
+    model = small_model(seed=1)
+    loss0, acc0 = _evaluate(model, *held)
+    _train(model, lambda it: batch(pairs(100 + it, (20, 24, 28, 22))), 50)
+    loss1, acc1 = _evaluate(model, *held)
+    assert loss1 < 0.25 * loss0, (loss0, loss1)
+    assert acc1 >= max(0.8, acc0 + 0.05), (acc0, acc1)

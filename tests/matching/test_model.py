@@ -125,13 +125,20 @@ def test_ablations_run_and_gradients_reach_every_parameter(name: str) -> None:
     assert not dead, dead
 
 
-def test_paper_literal_attention_and_no_tnet_run() -> None:
-    model = small_model(attention_residual=False, attention_heads=1, tnet=False, shape_points=16).train()
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"attention_residual": False, "attention_heads": 1, "tnet": False, "shape_points": 16},  # paper-literal
+        {"attention_ffn": True, "gcn_aggregation": "sum", "spatial_features": "raw", "shape_frame": "sensor"},
+    ],
+)
+def test_other_variants_run_and_train(overrides: dict) -> None:
+    model = small_model(**overrides).train()
     bx, by, t = batch(pairs(7, (10, 13)))
     loss = matching_loss(model(bx, by), t)
     loss.backward()
     assert torch.isfinite(loss)
-    assert all(prm.grad is not None for prm in model.parameters())
+    assert all(prm.grad is not None and torch.isfinite(prm.grad).all() for prm in model.parameters())
 
 
 def test_constructor_loads_nothing_and_follows_input_dtype_device() -> None:
