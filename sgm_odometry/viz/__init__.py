@@ -2,7 +2,9 @@
 
 * :class:`FrameLogger` (protocol) and :class:`NullLogger` — light, never import rerun.
 * :class:`RerunLogger` — writes an ``.rrd`` recording (imports rerun on first access of the name).
+* :func:`make_logger` — a RerunLogger for a path, a NullLogger for None (``--no-rerun``).
 * :mod:`sgm_odometry.viz.playback` — find a run's recording, open it in the rerun viewer, headless screenshots.
+* :mod:`sgm_odometry.viz.recording_info` — read a recording back (entities, rows, frames).
 """
 
 from __future__ import annotations
