@@ -76,6 +76,7 @@ matching:
   sinkhorn_iterations: 50
   match_threshold: 0.7
   min_instances: 3
+  weights_path: null
 registration:
   coarse:
     ransac_hypotheses: 1000

@@ -211,7 +211,7 @@ class MatchingConfig(_Strict):
     """DeepSGM instance matcher (paper §III-B..III-D; sgm_odometry/matching). Ablations: DeepSGM-1 =
     use_shape_branch false, DeepSGM-2 = use_spatial_branch false, DeepSGM-3 = use_self_attention false,
     DeepSGM-4 = use_cross_attention false. Keys other than the runtime ones (sinkhorn_iterations,
-    match_threshold, min_instances) define the architecture and must match the weights file."""
+    match_threshold, min_instances, weights_path) define the architecture and must match the weights file."""
 
     gcn_dims: list[int] = Field(
         default_factory=lambda: [64, 64, 128], min_length=1, description="EdgeConv output widths (the last is each kind's feature width)"
@@ -247,6 +247,9 @@ class MatchingConfig(_Strict):
     sinkhorn_iterations: int = Field(50, ge=1, le=1000, description="Sinkhorn iterations of the optimal matching layer")
     match_threshold: float = Field(0.7, gt=0.0, lt=1.0, description="T: a mutual best pair is a match when P_ij > T")
     min_instances: int = Field(3, ge=1, description="fewer instances on either side: no matches (caller falls back)")
+    weights_path: str | None = Field(
+        None, description="DeepSGM weights file (.pt); null: the weights shipped in sgm_odometry/matching/weights/deepsgm.pt"
+    )
 
     @field_validator("gcn_dims", "shape_mlp_dims", "tnet_dims")
     @classmethod

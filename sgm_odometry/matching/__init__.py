@@ -8,4 +8,21 @@ Modules (import them directly; this package itself imports nothing heavy):
   matcher            DeepSGMMatcher facade, weights file format, hard mutual matches
   augment            rigid / yaw augmentation of instance sets (numpy)
   synthetic          synthetic instance sets and pairs for tests and benchmarks (numpy)
+
+:func:`make_matcher` (torch imported on call) returns a loaded ``DeepSGMMatcher`` or None without weights.
 """
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from sgm_odometry.config import Config
+    from sgm_odometry.matching.matcher import DeepSGMMatcher
+
+
+def make_matcher(config: "Config", device: Any = "cpu") -> "DeepSGMMatcher | None":
+    """See :func:`sgm_odometry.matching.matcher.make_matcher`."""
+    from sgm_odometry.matching.matcher import make_matcher as _make
+
+    return _make(config, device)

@@ -31,6 +31,13 @@ log = logging.getLogger(__name__)
 
 WEIGHTS_FORMAT = "sgm-odometry/deepsgm-weights"
 WEIGHTS_VERSION = 1
+#: where the shipped weights live (package data); ``matching.weights_path`` overrides it
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "deepsgm.pt"
+
+
+def resolve_weights_path(config: Config) -> Path:
+    """``matching.weights_path`` if set, else the shipped weights file (which may not exist yet)."""
+    return Path(config.matching.weights_path) if config.matching.weights_path else SHIPPED_WEIGHTS
 
 
 def architecture_dict(cfg: MatchingConfig) -> dict[str, Any]:
@@ -234,3 +241,15 @@ class DeepSGMMatcher:
         matches = hard_matches(prob, self.cfg.match_threshold)
         status = "ok" if len(matches) else "no_match_above_threshold"
         return MatchResult(matches, prob, status)
+
+
+def make_matcher(config: Config, device: torch.device | str = "cpu") -> DeepSGMMatcher | None:
+    """A ready matcher with its weights loaded, or None when there is no weights file (callers fall back
+    to point registration). An existing but incompatible file raises ModelError (a configuration error)."""
+    path = resolve_weights_path(config)
+    if not path.is_file():
+        log.warning("no DeepSGM weights at %s: instance matching is off (set matching.weights_path)", path)
+        return None
+    matcher = DeepSGMMatcher(config, weights_path=path, device=device)
+    matcher.load_weights()
+    return matcher

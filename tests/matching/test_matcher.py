@@ -123,3 +123,16 @@ def test_from_model_keeps_the_training_flag() -> None:
     p = pairs(6, (10,))[0]
     matcher.match(p.x, p.graph_x, p.y, p.graph_y)
     assert model.training
+
+
+def test_make_matcher_loads_configured_weights_or_returns_none(tmp_path: Path) -> None:
+    from sgm_odometry.matching import make_matcher
+
+    assert make_matcher(config_from_dict({"matching": {"weights_path": str(tmp_path / "none.pt")}})) is None
+    path = _weights(tmp_path)
+    matcher = make_matcher(config_from_dict({"matching": {"weights_path": str(path)}}))
+    assert matcher is not None and matcher.loaded and matcher.weights_path == path
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"x")
+    with pytest.raises(ModelError):
+        make_matcher(config_from_dict({"matching": {"weights_path": str(junk)}}))
