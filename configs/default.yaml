@@ -197,7 +197,7 @@ loop_closure:
     max_translation_m: 10.0
     prepared_cache_size: 16
 viz:
-  max_points_per_scan: 10000
+  max_points_per_scan: 5000
   scan_every_n_frames: 1
   point_radius_ui: 1.5
   trajectory_block_frames: 100
@@ -212,6 +212,6 @@ simulation:
   stuff_instance_ids: true
   moving_objects: true
   range_noise_sigma_m: 0.02
-  dropout_prob: 0.01
+  dropout_prob: 0.005
   detection_range_m: 55.0
   ray_threads: 0

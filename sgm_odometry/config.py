@@ -340,9 +340,9 @@ class VizConfig(_Strict):
     """rerun recording contents (viz/rerun_logger.py); sizes bound the .rrd file and the logging cost."""
 
     max_points_per_scan: int = Field(
-        10000, ge=0, description="scans are strided down to at most this many points for the recording (0: no scans)"
+        5000, ge=0, description="scans are strided down to at most this many points for the recording (0: no scans)"
     )
-    scan_every_n_frames: int = Field(1, ge=1, description="log every n-th scan (the others are cleared, not stale)")
+    scan_every_n_frames: int = Field(1, ge=1, description="log every n-th scan (~60 KB per logged scan at 5000 points) (the others are cleared, not stale)")
     point_radius_ui: float = Field(1.5, gt=0.0, description="scan point size in UI points (screen space)")
     trajectory_block_frames: int = Field(
         100, ge=2, le=100000, description="odometry trajectory drawn in blocks of this many frames; a frame re-logs its block"
@@ -366,7 +366,7 @@ class SimulationConfig(_Strict):
     )
     moving_objects: bool = Field(True, description="moving vehicles and pedestrians (ids 252-259)")
     range_noise_sigma_m: float = Field(0.02, ge=0.0, le=1.0, description="Gaussian range noise")
-    dropout_prob: float = Field(0.01, ge=0.0, lt=1.0, description="random loss of returns")
+    dropout_prob: float = Field(0.005, ge=0.0, lt=1.0, description="random loss of returns")
     detection_range_m: float = Field(55.0, gt=0.0, description="range of 50 % detection for reflectivity 0.3 head-on")
     ray_threads: int = Field(0, ge=0, description="ray-casting threads (0: all cores)")
 

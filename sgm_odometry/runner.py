@@ -110,7 +110,7 @@ def run_sequence(
     out: Path | None,
     runs_base: Path = Path("runs"),
     resume: bool = False,
-    logger_factory: Callable[[Path], Any] | None = None,
+    logger_factory: Callable[[Path, bool], Any] | None = None,
     progress: ProgressFn | None = None,
     max_frames: int | None = None,
 ) -> RunSummary:
@@ -119,7 +119,8 @@ def run_sequence(
     Corrupt or unreadable scans midway are skipped: the frame is recorded in stats.csv with path ``skipped``
     and the reason, and the odometry continues from the next scan (KISS-ICP's motion model bridges the gap).
     Ctrl-C stops cleanly: everything written so far stays valid and ``resume=True`` continues.
-    ``logger_factory(run_dir)`` builds the FrameLogger (e.g. a rerun recording in the run directory).
+    ``logger_factory(run_dir, append)`` builds the FrameLogger (a rerun recording in the run directory;
+    ``append`` when resuming).
     """
     run_dir = make_run_dir(out, runs_base, resume=resume)
     state = read_resume_state(run_dir) if resume else None
@@ -130,7 +131,7 @@ def run_sequence(
     frames = dataset.frame_indices if max_frames is None else dataset.frame_indices[:max_frames]
     indexed = not (len(frames) and frames[0] == 0 and np.all(np.diff(frames) == 1))
     writer = RunWriter(run_dir, dataset.calib, indexed=indexed, resume=state)
-    logger = logger_factory(run_dir) if logger_factory is not None else None
+    logger = logger_factory(run_dir, resume) if logger_factory is not None else None
     matcher = make_matcher(config)
     pipeline = SlamPipeline(
         config,

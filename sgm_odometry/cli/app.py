@@ -63,6 +63,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Exception as err:  # a bug, not a user error: one line unless -v asks for the traceback
+        if args.verbose:
+            raise
+        print(f"internal error: {type(err).__name__}: {err} (run with -v for the traceback; please report it)",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -96,13 +96,13 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_rerun:
         from sgm_odometry.viz import make_logger
 
-        def logger_factory(run_dir: Path) -> Any:
-            return make_logger(config, run_dir / "recording.rrd")
+        def logger_factory(run_dir: Path, append: bool) -> Any:
+            return make_logger(run_dir / "recording.rrd", config=getattr(config, "viz", None), append=append)
 
     from tqdm import tqdm
 
     bar = tqdm(total=len(dataset) if args.frames is None else min(args.frames, len(dataset)), unit="scan",
-               desc=f"seq {args.sequence}", dynamic_ncols=True)
+               desc=f"seq {args.sequence}", dynamic_ncols=True, disable=None)
 
     def progress(done: int, total: int, res: Any) -> None:
         bar.total = total

@@ -26,14 +26,16 @@ def make_logger(
     config: VizConfig | None = None,
     recording_name: str | None = None,
     spawn: bool = False,
+    append: bool = False,
 ) -> FrameLogger:
     """A :class:`RerunLogger` writing ``path_rrd``, or a :class:`NullLogger` when ``path_rrd`` is None
-    (``--no-rerun``; rerun is then never imported). Nothing is written until the first logged item."""
+    (``--no-rerun``; rerun is then never imported). Nothing is written until the first logged item.
+    ``append``: a resumed run continues the recording in part files next to ``path_rrd``."""
     if path_rrd is None:
         return NullLogger()
     from sgm_odometry.viz.rerun_logger import RerunLogger
 
-    return RerunLogger(path_rrd, config=config, recording_name=recording_name, spawn=spawn)
+    return RerunLogger(path_rrd, config=config, recording_name=recording_name, spawn=spawn, append=append)
 
 
 def __getattr__(name: str) -> Any:
