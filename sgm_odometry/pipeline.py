@@ -89,6 +89,10 @@ class FrameResult:
     loops: list[LoopDecision] = field(default_factory=list)
     times_ms: dict[str, float] = field(default_factory=dict)
     matches: Matches | None = None
+    instances: Instances | None = None
+    graph: InstanceGraph | None = None
+    prev_instances: Instances | None = None
+    T_world_prev: NDArray[np.float64] | None = None
 
     def stats_row(self, timestamp_s: float | None) -> dict[str, Any]:
         row: dict[str, Any] = {
@@ -248,6 +252,7 @@ class SlamPipeline:
 
         self._update_graph(scan.frame_index, T_world_lidar, decisions)
         timer.lap("backend")
+        prev = self._prev
         self._prev = (scan.frame_index, inst, graph, T_world_lidar)
         times = dict(timer.ms)
         times["total"] = sum(times.values())
@@ -264,6 +269,10 @@ class SlamPipeline:
             loops=decisions,
             times_ms=times,
             matches=matches,
+            instances=inst,
+            graph=graph,
+            prev_instances=None if prev is None else prev[1],
+            T_world_prev=None if prev is None else prev[3],
         )
 
     # ------------------------------------------------------------------ backend

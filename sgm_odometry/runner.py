@@ -148,6 +148,9 @@ def run_sequence(
     skipped = 0
     rejected = 0
     totals_ms: list[float] = []
+    positions: dict[int, NDArray[np.float64]] = {}
+    if state is not None:
+        positions = {int(f): p[:3, 3].copy() for f, p in zip(state.frame_indices, state.poses_lidar)}
     t0 = time.perf_counter()
     interrupted = False
     try:
@@ -173,8 +176,9 @@ def run_sequence(
                     writer.write_optimised(*opt)
             fallback += res.path == "kiss_icp"
             totals_ms.append(res.times_ms.get("total", 0.0))
+            positions[frame] = res.T_world_lidar[:3, 3].copy()  # 24 B per frame, for drawing loop edges
             if logger is not None:
-                _log_frame(logger, scan, res)
+                _log_frame(logger, scan, res, positions)
             if progress:
                 progress(k + 1, len(todo), res)
     except KeyboardInterrupt:
@@ -212,8 +216,24 @@ def run_sequence(
     return summary
 
 
-def _log_frame(logger: Any, scan: Any, res: FrameResult) -> None:
+def _log_frame(logger: Any, scan: Any, res: FrameResult, positions: dict[int, NDArray[np.float64]]) -> None:
+    from sgm_odometry.geometry.se3 import transform_points
+
     logger.log_frame(res.frame_index, res.T_world_lidar, scan.xyz, scan.semantic_raw, scan.timestamp_s)
+    if res.instances is not None:
+        inst = res.instances
+        edges = res.graph.edges if res.graph is not None else None
+        logger.log_instances(res.frame_index, inst.centroids_m, inst.class_ids, inst.class_names, edges, inst.extents_m)
+        m = res.matches
+        if m is not None and len(m) and res.prev_instances is not None and res.T_world_prev is not None:
+            src = transform_points(res.T_world_lidar, inst.centroids_m[m.pairs[:, 0]])
+            dst = transform_points(res.T_world_prev, res.prev_instances.centroids_m[m.pairs[:, 1]])
+            logger.log_matches(res.frame_index, src, dst, m.scores)
+        else:
+            logger.log_matches(res.frame_index, np.zeros((0, 3)), np.zeros((0, 3)))
+    for d in res.loops:
+        p_m = positions.get(d.match_frame, res.T_world_lidar[:3, 3])
+        logger.log_loop(res.frame_index, d.match_frame, d.query_frame, d.accepted, d.reason, p_m, res.T_world_lidar[:3, 3])
     logger.log_scalars(
         res.frame_index,
         {**{f"time/{k}_ms": v for k, v in res.times_ms.items()}, "count/instances": res.n_instances, "count/matches": res.n_matches},
