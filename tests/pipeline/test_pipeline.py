@@ -1,0 +1,106 @@
+"""End to end on a short simulated sequence: outputs, fallback reasons, faults midway, resume."""
+
+from __future__ import annotations
+
+import csv
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sgm_odometry.config import Config, config_from_dict
+from sgm_odometry.datasets.kitti import KittiDataset
+from sgm_odometry.errors import RunError
+from sgm_odometry.io.poses import read_kitti_poses
+from sgm_odometry.runner import run_sequence
+
+N_FRAMES = 14
+
+
+@pytest.fixture(scope="module")
+def sim_root(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from sgm_odometry.simulation import LidarSimulator, make_route, write_sequence
+
+    root = tmp_path_factory.mktemp("sim")
+    route = make_route("test", None, frames=N_FRAMES, seed=3)
+    write_sequence(LidarSimulator(route, seed=3), root, "00")
+    return root
+
+
+def _stats(run_dir: Path) -> list[dict[str, str]]:
+    with (run_dir / "stats.csv").open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def _gt_rel(ds: KittiDataset, frames: np.ndarray) -> np.ndarray:
+    gt = ds.gt_poses_lidar()[frames]
+    return np.linalg.inv(gt[0]) @ gt
+
+
+def test_run_writes_valid_outputs_and_tracks(sim_root: Path, tmp_path: Path) -> None:
+    ds = KittiDataset(sim_root, "00")
+    s = run_sequence(ds, Config(), tmp_path / "run")
+    assert s.frames == N_FRAMES and not s.interrupted
+    for name in ("config.yaml", "odometry_kitti.txt", "odometry_lidar_kitti.txt", "odometry_tum.txt", "poses_kitti.txt",
+                 "stats.csv", "loops.csv", "summary.json"):
+        assert (s.run_dir / name).is_file(), name
+    cam = read_kitti_poses(s.run_dir / "odometry_kitti.txt")
+    assert len(cam) == N_FRAMES and cam.metadata["format"] == "kitti12"
+    np.testing.assert_allclose(ds.calib.lidar_poses_from_camera(cam.poses), s.odometry_poses_lidar, atol=1e-9)
+    err = np.linalg.norm(s.odometry_poses_lidar[:, :3, 3] - _gt_rel(ds, s.frame_indices)[:, :3, 3], axis=1)
+    assert err.max() < 0.5, f"odometry drifted {err.max():.2f} m in {N_FRAMES} frames"
+    rows = _stats(s.run_dir)
+    assert len(rows) == N_FRAMES and rows[0]["reason"] == "first frame"
+    assert all(r["path"] in ("deepsgm", "kiss_icp") and (r["path"] == "deepsgm" or r["reason"]) for r in rows)
+    assert int(rows[3]["n_instances"]) > 0
+
+
+def test_refuses_existing_run_dir(sim_root: Path, tmp_path: Path) -> None:
+    ds = KittiDataset(sim_root, "00")
+    run_sequence(ds, Config(), tmp_path / "run", max_frames=2)
+    with pytest.raises(RunError, match="--resume"):
+        run_sequence(ds, Config(), tmp_path / "run", max_frames=2)
+
+
+def test_corrupt_and_empty_scans_midway(sim_root: Path, tmp_path: Path) -> None:
+    root = tmp_path / "data"
+    shutil.copytree(sim_root, root)
+    velo = root / "sequences/00/velodyne"
+    (velo / "000005.bin").write_bytes(b"\0" * 20)  # truncated
+    (velo / "000006.bin").write_bytes(b"")  # empty scan: valid file, no points
+    (root / "sequences/00/labels/000006.label").write_bytes(b"")
+    ds = KittiDataset(root, "00")
+    s = run_sequence(ds, Config(), tmp_path / "run")
+    assert s.frames_skipped == 1 and s.frames == N_FRAMES - 1
+    rows = _stats(s.run_dir)
+    assert [int(r["frame"]) for r in rows] == [f for f in range(N_FRAMES) if f != 5]
+    traj = read_kitti_poses(s.run_dir / "odometry_lidar_kitti.txt", frame="lidar")
+    assert traj.metadata["format"] == "kitti13" or len(traj) == N_FRAMES - 1
+    err = np.linalg.norm(s.odometry_poses_lidar[-1, :3, 3] - _gt_rel(ds, s.frame_indices)[-1, :3, 3])
+    assert err < 1.0, f"odometry lost after the faults: {err:.2f} m"
+
+
+def test_no_labels_falls_back_to_kiss(sim_root: Path, tmp_path: Path) -> None:
+    ds = KittiDataset(sim_root, "00", load_labels=False)
+    s = run_sequence(ds, Config(), tmp_path / "run", max_frames=4)
+    rows = _stats(s.run_dir)
+    assert all(r["path"] == "kiss_icp" and r["n_instances"] == "0" for r in rows)
+    assert "too few instances" in rows[2]["reason"] or "no matcher" in rows[2]["reason"]
+
+
+def test_resume_continues_interrupted_run(sim_root: Path, tmp_path: Path) -> None:
+    ds = KittiDataset(sim_root, "00")
+    cfg = config_from_dict({"frontend": {"min_instances": 5}})
+    full = run_sequence(ds, cfg, tmp_path / "full")
+    part = run_sequence(ds, cfg, tmp_path / "part", max_frames=8)
+    assert part.frames == 8
+    with pytest.raises(RunError, match="another config"):
+        run_sequence(ds, Config(), tmp_path / "part", resume=True)
+    resumed = run_sequence(ds, cfg, tmp_path / "part", resume=True)
+    assert resumed.frames == N_FRAMES
+    np.testing.assert_array_equal(resumed.frame_indices, full.frame_indices)
+    # the resumed run rebuilt KISS-ICP's local map from the recorded poses: same trajectory within a few cm
+    d = np.linalg.norm(resumed.odometry_poses_lidar[:, :3, 3] - full.odometry_poses_lidar[:, :3, 3], axis=1)
+    assert d.max() < 0.1, d
+    assert len(_stats(resumed.run_dir)) == N_FRAMES
