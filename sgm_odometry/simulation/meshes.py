@@ -21,7 +21,8 @@ class MeshBatch:
         triangles: (F, 3) int64 vertex indices.
         semantic: (F,) uint16 SemanticKITTI raw id per triangle (``GROUND`` = look up the ground raster).
         instance: (F,) uint16 instance id per triangle (0 = none).
-        reflectivity: (F,) float32 material reflectivity in [0, 1].
+        reflectivity: (F,) float32 material reflectivity in [0, 1]; a negative value marks glass (reflectivity
+            ``-value``; such surfaces return a point only sometimes, see sensor.detection_mask).
     """
 
     vertices: NDArray[np.float32]

@@ -26,6 +26,9 @@ HDL64E_ELEVATIONS_DEG: tuple[float, ...] = (
 )
 
 
+GLASS_RETURN_PROB = 0.35
+
+
 @dataclass(frozen=True)
 class HDL64E:
     """Sensor parameters (units in the names).
@@ -50,8 +53,8 @@ class HDL64E:
     mount_height_m: float = 1.73
     max_range_m: float = 120.0
     range_noise_sigma_m: float = 0.02
-    dropout_prob: float = 0.01
-    detection_range_m: float = 55.0
+    dropout_prob: float = 0.005
+    detection_range_m: float = 62.0
     beam_jitter_deg: float = 0.02
     ego_mask: tuple[tuple[float, float, float], ...] = field(
         default_factory=lambda: (
@@ -120,13 +123,18 @@ def detection_mask(
 ) -> NDArray[np.bool_]:
     """Which hits return a point: random dropouts plus a soft detection threshold on received power.
 
-    Received power ~ reflectivity * cos(incidence) / range^2, normalised so that reflectivity 0.3 head-on
-    at ``detection_range_m`` is detected half of the time. All inputs (N,); returns (N,) bool.
+    Received power ~ reflectivity * cos(incidence)^0.25 / range^2, normalised so that reflectivity 0.3 head-on
+    at ``detection_range_m`` is detected half of the time. Negative reflectivity marks glass (car windows),
+    which returns only with probability GLASS_RETURN_PROB. All inputs (N,); returns (N,) bool.
     """
-    power = (np.maximum(reflectivity, 0.02) / 0.3) * np.clip(cos_incidence, 0.05, 1.0) ** 0.5
+    glass = reflectivity < 0
+    reflectivity = np.abs(reflectivity)
+    # incidence matters little (real KITTI asphalt returns at 2 deg grazing out to ~45 m)
+    power = (np.maximum(reflectivity, 0.02) / 0.3) * np.clip(cos_incidence, 0.3, 1.0) ** 0.25
     power = power * (sensor.detection_range_m / np.maximum(range_m, 0.1)) ** 2
     p_detect = 1.0 / (1.0 + np.exp(-(np.log(power)) / 0.2))
     u = rng.random(range_m.shape[0], dtype=np.float32)
+    p_detect = np.where(glass, p_detect * GLASS_RETURN_PROB, p_detect)
     keep = u < p_detect * (1.0 - sensor.dropout_prob)
     return keep & (range_m <= sensor.max_range_m) & (range_m > 0.9)
 
@@ -136,6 +144,7 @@ def intensity_from_reflectivity(
 ) -> NDArray[np.float32]:
     """KITTI-like intensity in [0, 1], quantised to 0.01: material reflectivity, mild incidence falloff, noise."""
     n = reflectivity.shape[0]
+    reflectivity = np.abs(reflectivity)
     noise = rng.standard_normal(n, dtype=np.float32) * np.float32(0.05)
     val = reflectivity * (np.float32(0.85) + np.float32(0.25) * np.clip(cos_incidence, 0.0, 1.0)) + noise
     return np.round(np.clip(val, 0.0, 0.99), 2).astype(np.float32)

@@ -43,8 +43,8 @@ class SimSettings:
     stuff_instance_ids: bool = True
     moving_objects: bool = True
     range_noise_sigma_m: float = 0.02
-    dropout_prob: float = 0.01
-    detection_range_m: float = 55.0
+    dropout_prob: float = 0.005
+    detection_range_m: float = 62.0
     ray_threads: int = 0
 
     @staticmethod

@@ -169,8 +169,8 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
     urb = np.clip((urb - 0.2) / 0.6, 0.0, 1.0)
     wobble = value_noise(xy, 90.0, seed, 2)
     road_half = np.where(urb > 0.62, 3.7, np.where(urb > 0.33, 3.3, 3.0)) + 0.6 * wobble
-    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.45, 0.65)
-    parking = np.where(parking_on & (urb > 0.33), 2.3, 0.0)
+    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.35, 0.55)
+    parking = np.where(parking_on & (urb > 0.33), 2.1, 0.0)
     sidewalk = np.where(urb > 0.62, 3.6, np.where(urb > 0.33, 2.6, 0.0)) + 0.8 * wobble * (urb > 0.33)
     return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, cKDTree(xy))
 
@@ -199,21 +199,21 @@ class Layer:
 
 
 LAYERS: tuple[Layer, ...] = (
-    Layer("parked", 10, 2.5, 5.6, "road", (0.0, 2.5), (0.0, 0.25, 0.3), snap_m=1.15),
+    Layer("parked", 10, 2.5, 5.6, "road", (0.0, 2.5), (0.0, 0.4, 0.5), snap_m=1.05),
     Layer("building_urban", 11, 6.0, 7.0, "side", (0.0, 6.0), (0.0, 0.0, 1.0), snap_m=0.4),
-    Layer("block", 26, 12.0, 13.0, "side", (16.0, 140.0), (0.0, 0.25, 0.9)),
-    Layer("house", 12, 9.0, 14.0, "side", (3.0, 10.0), (0.0, 0.85, 0.0), snap_m=4.5),
+    Layer("block", 26, 12.0, 13.0, "side", (16.0, 140.0), (0.0, 0.6, 0.9)),
+    Layer("house", 12, 8.0, 12.0, "side", (2.0, 10.0), (0.0, 0.9, 0.0), snap_m=2.5),
     Layer("farm", 13, 25.0, 60.0, "side", (12.0, 45.0), (0.12, 0.0, 0.0)),
     Layer("fence", 14, 6.0, 9.0, "side", (0.0, 3.0), (0.25, 0.55, 0.05), snap_m=0.5),
     Layer("hedge", 15, 4.0, 5.0, "side", (0.3, 3.5), (0.5, 0.9, 0.45), snap_m=1.0),
-    Layer("street_tree", 16, 4.0, 6.5, "park", (0.0, 3.0), (0.0, 0.9, 0.9), snap_m=0.7),
-    Layer("treeline", 27, 4.0, 4.5, "side", (1.5, 7.0), (0.75, 0.2, 0.0)),
+    Layer("street_tree", 16, 4.0, 9.0, "park", (0.0, 3.0), (0.0, 0.6, 0.6), snap_m=0.7),
+    Layer("treeline", 27, 4.0, 6.5, "side", (1.5, 7.0), (0.75, 0.2, 0.0)),
     Layer("garden_tree", 17, 5.0, 5.0, "side", (1.0, 60.0), (0.0, 0.5, 0.15)),
-    Layer("wood", 18, 4.5, 4.2, "side", (3.0, 120.0), (0.75, 0.4, 0.0)),
+    Layer("wood", 18, 4.5, 4.2, "side", (3.0, 120.0), (0.8, 0.55, 0.0)),
     Layer("bush", 19, 4.0, 3.5, "side", (0.5, 12.0), (0.45, 0.35, 0.0)),
-    Layer("pole", 20, 5.0, 24.0, "park", (0.0, 3.0), (0.0, 0.8, 0.9), snap_m=0.45),
-    Layer("utility_pole", 21, 8.0, 45.0, "road", (0.0, 4.0), (0.5, 0.0, 0.0), snap_m=2.0),
-    Layer("sign", 22, 8.0, 30.0, "park", (0.0, 3.0), (0.35, 0.45, 0.55), snap_m=0.35),
+    Layer("pole", 20, 5.0, 16.0, "park", (0.0, 3.0), (0.0, 0.8, 0.9), snap_m=0.45),
+    Layer("utility_pole", 21, 8.0, 30.0, "road", (0.0, 4.0), (0.6, 0.0, 0.0), snap_m=2.0),
+    Layer("sign", 22, 6.0, 20.0, "park", (0.0, 3.0), (0.4, 0.55, 0.65), snap_m=0.35),
     Layer("person", 23, 4.0, 2.0, "park", (0.5, 3.5), (0.0, 0.03, 0.12)),
     Layer("bicycle", 24, 4.0, 2.0, "park", (0.4, 1.6), (0.0, 0.02, 0.08)),
     Layer("object", 25, 4.0, 4.0, "park", (0.3, 3.0), (0.02, 0.06, 0.12)),
@@ -258,7 +258,7 @@ def place_layer(road: RoadNetwork, layer: Layer, seed: int, x0: float, y0: float
     if layer.name == "parked":
         ok &= road.parking_m[idx] > 0
     if layer.name == "wood":  # woods are patches: a low-frequency forest field decides where
-        ok &= value_noise(xy, 140.0, seed, 4) > np.where(zone == 0, 0.4, 0.6)
+        ok &= value_noise(xy, 140.0, seed, 4) > np.where(zone == 0, 0.3, 0.55)
     normal = (xy - road.xy[idx]) / np.maximum(d, 1e-6)[:, None]
     if layer.snap_m is not None:
         xy = road.xy[idx] + normal * (ref + layer.snap_m)[:, None]
@@ -345,7 +345,9 @@ class World:
         off = np.clip((d - e_side - 6.0) / 25.0, 0.0, 1.0)
         hills = (value_noise(xy, 60.0, self.seed, 5) - 0.5) * 5.0
         curb = np.where((d > self.road.road_half_m[idx] + self.road.parking_m[idx]) & (self.road.sidewalk_m[idx] > 0), 0.12, 0.0)
-        return base + off * hills + curb
+        # and rises away from the streets (valleys, embankments): the view is closed like in real scans
+        rise = 5.0 * np.clip((d - e_side - 20.0) / 80.0, 0.0, 1.0)
+        return base + off * hills + rise + curb
 
     def _ground_codes(self, xy: NDArray[np.float64]) -> NDArray[np.uint8]:
         d, idx = self.road.query(xy)
@@ -410,7 +412,7 @@ class World:
                 along, depth, h = 8 + 7 * u[:, 0], 7 + 6 * u[:, 1], 3.5 + 4.5 * u[:, 2]
             else:
                 along, depth, h = 10 + 20 * u[:, 0], 8 + 12 * u[:, 1], 4 + 5 * u[:, 2]
-            setback = np.where(name == "house", 4.0, 1.5) * u[:, 5]
+            setback = np.where(name == "house", 3.0, 1.2) * u[:, 5]
             centre = p.xy + p.normal * (depth / 2 + setback)[:, None]
             ok = self._clear_of_streets(centre, p.yaw, along, depth)
             mb = boxes(np.c_[centre, z_t - 0.3][ok], np.c_[along, depth, h + 0.3][ok], p.yaw[ok], BUILDING,
@@ -450,14 +452,14 @@ class World:
             return ellipsoids(centre, np.c_[r, r * (0.7 + 0.5 * u[:, 1]), 0.8 * r], 2 * np.pi * u[:, 2], VEGETATION,
                               self._sid(ids), REFLECTIVITY[VEGETATION] * refl_jit, rng, roughness=0.25)
         if name in ("pole", "utility_pole"):
-            r = (0.09 + 0.06 * u[:, 0]) if name == "pole" else (0.13 + 0.05 * u[:, 0])
+            r = (0.12 + 0.1 * u[:, 0]) if name == "pole" else (0.15 + 0.07 * u[:, 0])
             h = (5.0 + 4.0 * u[:, 1]) if name == "pole" else (7.0 + 3.0 * u[:, 1])
             return cylinders(np.c_[p.xy, z_t - 0.1], r, h, POLE, self._sid(ids), REFLECTIVITY[POLE] * refl_jit)
         if name == "sign":
             h = 2.1 + 0.8 * u[:, 0]
             post = cylinders(np.c_[p.xy, z_t - 0.1], np.full(m, 0.04), h, POLE, self._sid(ids), REFLECTIVITY[POLE])
-            w = 0.55 + 0.5 * u[:, 1]
-            hh = 0.55 + 0.5 * u[:, 2]
+            w = 0.7 + 0.6 * u[:, 1]
+            hh = 0.7 + 0.6 * u[:, 2]
             face_yaw = p.yaw + np.where(u[:, 3] < 0.5, 0.0, np.pi)
             plate = boxes(np.c_[p.xy, z_t + h - 0.1] + np.c_[np.zeros((m, 2)), np.zeros(m)], np.c_[np.full(m, 0.05), w, hh],
                           face_yaw, SIGN, self._sid(ids), REFLECTIVITY[SIGN] * refl_jit)
@@ -523,7 +525,7 @@ class World:
     def moving_mesh(self, t_s: float, s_route_m: float, ego_xy: NDArray[np.float64], reach_m: float = 220.0) -> MeshBatch:
         """Meshes of the moving objects at time ``t_s`` near route arc length ``s_route_m``.
 
-        Objects move back and forth over their stretch; those within 4 m of the ego position are left out.
+        Objects move back and forth over their stretch; those within 5 m of the ego position are left out.
         """
         if not self.moving_objects:
             return MeshBatch.empty()
@@ -544,10 +546,13 @@ class World:
         _, idx = self.road.query(xy)
         e_road, e_park, _ = self.road.edges(idx)
         normal = np.c_[-tan[:, 1], tan[:, 0]] * M["side"][:, None]
-        lateral = np.where(M["kind"] == 0, 0.45 * e_road, e_park + 1.3)
+        # vehicles use the other lane (3.3 m left of the route, both directions), pedestrians the sidewalks
+        side = np.where(M["kind"] == 0, 1.0, M["side"])
+        normal = np.c_[-tan[:, 1], tan[:, 0]] * side[:, None]
+        lateral = np.where(M["kind"] == 0, 3.3 + 0.3 * (M["u"][:, 6] - 0.5), e_park + 1.3)
         pos = xy + normal * lateral[:, None]
         yaw = np.arctan2(tan[:, 1], tan[:, 0]) + np.where(forward, 0.0, np.pi)
-        far = np.linalg.norm(pos - ego_xy[None, :2], axis=1) > 4.0
+        far = np.linalg.norm(pos - ego_xy[None, :2], axis=1) > 5.0
         veh = far & (M["kind"] == 0)
         ped = far & (M["kind"] == 1)
         z_pos = self.road.ground_height(pos)
@@ -566,7 +571,7 @@ def vehicles(xy: NDArray[np.float64], z: NDArray[np.float64], yaw: NDArray[np.fl
     m = xy.shape[0]
     if m == 0:
         return MeshBatch.empty()
-    kind = np.where(u[:, 4] < 0.94, 0, np.where(u[:, 4] < 0.975, 1, 2))  # 0 car, 1 other-vehicle, 2 truck
+    kind = np.where(u[:, 4] < 0.95, 0, np.where(u[:, 4] < 0.98, 1, 2))  # 0 car, 1 other-vehicle, 2 truck
     fwd = np.c_[np.cos(yaw), np.sin(yaw)]
     sem_car, sem_van, sem_truck = (MOVING_CAR, MOVING_OTHER_VEHICLE, MOVING_TRUCK) if moving else (CAR, OTHER_VEHICLE, TRUCK)
     parts = []
@@ -574,9 +579,10 @@ def vehicles(xy: NDArray[np.float64], z: NDArray[np.float64], yaw: NDArray[np.fl
     if np.any(c):
         L, W = 3.9 + 0.8 * u[c, 0], 1.7 + 0.2 * u[c, 1]
         r = REFLECTIVITY[CAR] * (0.4 + 1.6 * u[c, 2]) * refl_jit[c]  # dark to bright paint
-        parts.append(boxes(np.c_[xy[c], z[c] + 0.28], np.c_[L, W, np.full(c.sum(), 0.72)], yaw[c], sem_car, ids[c], r))
-        cab = np.c_[xy[c] - fwd[c] * (0.12 * L)[:, None], z[c] + 1.0]
-        parts.append(boxes(cab, np.c_[0.52 * L, 0.92 * W, 0.42 + 0.12 * u[c, 3]], yaw[c], sem_car, ids[c], 0.6 * r))
+        parts.append(boxes(np.c_[xy[c], z[c] + 0.3], np.c_[L, W, np.full(c.sum(), 0.65)], yaw[c], sem_car, ids[c], r))
+        cab = np.c_[xy[c] - fwd[c] * (0.12 * L)[:, None], z[c] + 0.95]
+        # the cabin is mostly glass: negative reflectivity marks surfaces that return only sometimes
+        parts.append(boxes(cab, np.c_[0.52 * L, 0.92 * W, 0.45 + 0.12 * u[c, 3]], yaw[c], sem_car, ids[c], -0.6 * r))
     v = kind == 1
     if np.any(v):
         bus = u[v, 5] < 0.3
