@@ -6,13 +6,15 @@
 Times ``DeepSGMMatcher.match_detailed`` end to end (collate, network, Sinkhorn, hard matches) on pairs of
 N instances with K = semantics.fps_points points each, after warm-up, and the stages separately.
 The weights are random (timing does not depend on their values). Machines are noisy: quote medians and
-compare against a baseline measured in the same run.
+compare against a baseline measured in the same run; ``cpu_ms_per_pair_median`` (thread CPU time) is less
+affected by other processes than wall time.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import time
 from pathlib import Path
@@ -28,12 +30,16 @@ from sgm_odometry.matching.optimal_transport import log_sinkhorn
 from sgm_odometry.matching.synthetic import synthetic_pair
 
 
-def _time(fn, repeats: int) -> list[float]:
+def _time(fn, repeats: int, cpu: list[float] | None = None) -> list[float]:
+    """Wall times [ms]; with ``cpu`` also this thread's CPU times [ms] (less sensitive to a busy machine)."""
     out = []
     for _ in range(repeats):
+        c = time.thread_time()
         t = time.perf_counter()
         fn()
         out.append((time.perf_counter() - t) * 1e3)
+        if cpu is not None:
+            cpu.append((time.thread_time() - c) * 1e3)
     return out
 
 
@@ -57,7 +63,8 @@ def main() -> int:
     run = lambda: matcher.match_detailed(pair.x, pair.graph_x, pair.y, pair.graph_y)  # noqa: E731
     for _ in range(5):
         run()
-    total = _time(run, args.repeats)
+    cpu_total: list[float] = []
+    total = _time(run, args.repeats, cpu_total)
     bx = collate_instances([pair.x], [pair.graph_x])
     by = collate_instances([pair.y], [pair.graph_y])
     with torch.inference_mode():
@@ -78,6 +85,8 @@ def main() -> int:
         "ms_per_pair_median": statistics.median(total),
         "ms_per_pair_min": min(total),
         "ms_per_pair_p90": float(np.percentile(total, 90)),
+        "cpu_ms_per_pair_median": statistics.median(cpu_total),
+        "load_average_1min": os.getloadavg()[0],
         "ms_encoders_median": statistics.median(enc),
         "ms_features_incl_attention_median": statistics.median(feats),
         "ms_sinkhorn_fast_median": statistics.median(sk_fast),

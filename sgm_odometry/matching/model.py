@@ -94,10 +94,28 @@ class LinearBNAct(nn.Module):
         return F.leaky_relu(y, 0.2, inplace=inplace)
 
     def folded(self) -> tuple[Tensor, Tensor]:
-        """Eval-mode weight (C_out, C_in) and bias (C_out,) with the batch norm folded in."""
+        """Eval-mode weight (C_out, C_in) and bias (C_out,) with the batch norm folded in.
+
+        Without autograd (inference) the result is cached until a parameter or statistic changes (tensor
+        version counters and storage), so repeated matching does not refold every call.
+        """
         bn = self.bn
+        tensors = (self.linear.weight, bn.weight, bn.bias, bn.running_mean, bn.running_var)
+        cacheable = not torch.is_grad_enabled()
+        if cacheable:
+            try:
+                key = tuple((t._version, t.data_ptr(), t.dtype, t.device) for t in tensors)  # type: ignore[union-attr]
+            except RuntimeError:  # inference tensors have no version counter: do not cache
+                key, cacheable = (), False
+        if cacheable:
+            cached = self.__dict__.get("_fold_cache")
+            if cached is not None and cached[0] == key:
+                return cached[1], cached[2]
         scale = bn.weight * torch.rsqrt(bn.running_var + bn.eps)
-        return self.linear.weight * scale[:, None], bn.bias - bn.running_mean * scale
+        w, b = self.linear.weight * scale[:, None], bn.bias - bn.running_mean * scale
+        if cacheable:
+            self.__dict__["_fold_cache"] = (key, w, b)
+        return w, b
 
     def forward(self, x: Tensor, mask: Tensor) -> Tensor:
         if self.training:

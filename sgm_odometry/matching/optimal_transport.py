@@ -60,14 +60,17 @@ def _scaling_block(
     the log domain.
     """
     kernel = torch.exp(z + f[:, :, None] + g[:, None, :])  # (B, R, C), padded rows/cols exactly 0
-    mu = torch.exp(log_mu)
-    nu = torch.exp(log_nu)
-    tiny = torch.finfo(z.dtype).tiny
+    kernel_t = kernel.transpose(1, 2)
+    mu = torch.exp(log_mu)[:, :, None]  # (B, R, 1)
+    nu = torch.exp(log_nu)[:, :, None]  # (B, C, 1)
+    # tiny + K b in one op: padded rows (mu = 0, K row = 0) give 0 / tiny = 0 instead of NaN
+    tiny = torch.full((1, 1, 1), torch.finfo(z.dtype).tiny, dtype=z.dtype, device=z.device)
     a = torch.ones_like(mu)
     b = torch.ones_like(nu)
     for _ in range(n_iters):
-        a = mu / torch.bmm(kernel, b[:, :, None])[:, :, 0].clamp_min(tiny)
-        b = nu / torch.bmm(a[:, None, :], kernel)[:, 0, :].clamp_min(tiny)
+        a = mu / torch.baddbmm(tiny, kernel, b)
+        b = nu / torch.baddbmm(tiny, kernel_t, a)
+    a, b = a[:, :, 0], b[:, :, 0]
     real_r = torch.isfinite(log_mu)
     real_c = torch.isfinite(log_nu)
     ok = (
@@ -88,7 +91,7 @@ def log_sinkhorn(
     mask_y: Tensor,
     iterations: int,
     fast: bool = False,
-    exact_every: int = 10,
+    exact_every: int = 20,
 ) -> Tensor:
     """Log assignment matrix of the dustbin-augmented optimal transport problem.
 

@@ -167,3 +167,23 @@ def test_tiny_scenes_do_not_crash() -> None:
     with torch.no_grad():
         out = model(bx, by)
     assert out.shape == (1, 2, len(p.y) + 1) and torch.isfinite(out[0, 0]).all()
+
+
+def test_inference_caches_follow_weight_updates_and_loads() -> None:
+    bx, by, t = batch(pairs(10, (12, 16)))
+    model = small_model(seed=0).eval()
+    with torch.inference_mode():
+        model(bx, by)  # fills the folded-BN caches
+    other = small_model(seed=5).eval()
+    model.load_state_dict(other.state_dict())
+    with torch.inference_mode():
+        assert torch.allclose(model(bx, by), other(bx, by), atol=1e-6, equal_nan=True)
+    opt = torch.optim.SGD(model.parameters(), lr=0.1)
+    model.train()
+    matching_loss(model(bx, by), t).backward()
+    opt.step()  # in-place parameter and running-statistic updates
+    model.eval()
+    fresh = small_model(seed=0).eval()
+    fresh.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        assert torch.allclose(model(bx, by), fresh(bx, by), atol=1e-6, equal_nan=True)
