@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from sgm_odometry.geometry.se3 import transform_points
 from sgm_odometry.labelmap import semantic_kitti
@@ -51,9 +52,11 @@ def test_consecutive_scans_differ_by_noise_but_instances_persist(test_sim: Lidar
             continue
         if f0.semantic_raw[m0][0] >= 252:
             continue  # moving objects move
-        c0 = transform_points(T0, f0.points[m0, :3]).mean(0)
-        c1 = transform_points(T1, f1.points[m1, :3]).mean(0)
-        assert np.linalg.norm(c0 - c1) < 1.5  # same object in the world (visible part shifts a little)
+        w0 = transform_points(T0, f0.points[m0, :3])
+        w1 = transform_points(T1, f1.points[m1, :3])
+        # the same surface in the world: frame-1 points lie on frame-0 points of the same id (view shifts a bit)
+        d, _ = cKDTree(w0).query(w1)
+        assert np.median(d) < 0.15
         checked += 1
     assert checked >= 3
     # a static world seen again: the noise differs (no identical ranges)
