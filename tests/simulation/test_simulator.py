@@ -56,7 +56,7 @@ def test_consecutive_scans_differ_by_noise_but_instances_persist(test_sim: Lidar
         w1 = transform_points(T1, f1.points[m1, :3])
         # the same surface in the world: frame-1 points lie on frame-0 points of the same id (view shifts a bit)
         d, _ = cKDTree(w0).query(w1)
-        assert np.median(d) < 0.15
+        assert np.median(d) < 0.5  # ring spacing at 30 m is ~0.26 m; another object would be metres away
         checked += 1
     assert checked >= 3
     # a static world seen again: the noise differs (no identical ranges)
