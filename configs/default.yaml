@@ -213,5 +213,5 @@ simulation:
   moving_objects: true
   range_noise_sigma_m: 0.02
   dropout_prob: 0.005
-  detection_range_m: 55.0
+  detection_range_m: 62.0
   ray_threads: 0

@@ -367,7 +367,7 @@ class SimulationConfig(_Strict):
     moving_objects: bool = Field(True, description="moving vehicles and pedestrians (ids 252-259)")
     range_noise_sigma_m: float = Field(0.02, ge=0.0, le=1.0, description="Gaussian range noise")
     dropout_prob: float = Field(0.005, ge=0.0, lt=1.0, description="random loss of returns")
-    detection_range_m: float = Field(55.0, gt=0.0, description="range of 50 % detection for reflectivity 0.3 head-on")
+    detection_range_m: float = Field(62.0, gt=0.0, description="range of 50 % detection for reflectivity 0.3 head-on")
     ray_threads: int = Field(0, ge=0, description="ray-casting threads (0: all cores)")
 
 
