@@ -254,6 +254,8 @@ def canonical_instance_points(points: Tensor, centroids: Tensor, frame: str) -> 
 class PointMLP(nn.Module):
     """Shared per-point MLP (Linear+BN+ReLU per layer) followed by max pooling over the K points."""
 
+    POINTS_PER_CHUNK = 16384
+
     def __init__(self, c_in: int, dims: list[int]) -> None:
         super().__init__()
         layers = []
@@ -271,13 +273,23 @@ class PointMLP(nn.Module):
             for layer in self.layers:
                 h = layer(h, pmask)
             return h.amax(2)
-        for layer in self.layers[:-1]:
-            h = layer(h, pmask)
-        # eval: max_k relu(W h_k + b) = relu(max_k (W h_k) + b), so the bias and ReLU run after pooling
-        w, b = self.layers[-1].folded()
-        bsz, length, k, c = h.shape
-        y = torch.mm(h.reshape(-1, c), w.t()).view(bsz, length, k, -1).amax(2)
-        return y.add_(b).relu_()
+        # eval: BN folded into each Linear; max_k relu(W h_k + b) = relu(max_k (W h_k) + b), so the last
+        # bias and ReLU run after pooling; instances go in chunks of ~POINTS_PER_CHUNK points so that the
+        # activations stay in cache (the full (B*L*K, C) tensors are tens of MB)
+        bsz, length, k, c = pts.shape
+        folded = [layer.folded() for layer in self.layers]
+        flat = pts.reshape(bsz * length, k, c)
+        step = max(1, self.POINTS_PER_CHUNK // k)
+        outs = []
+        for i in range(0, flat.shape[0], step):
+            part = flat[i : i + step]
+            n = part.shape[0]
+            h = part.reshape(n * k, c)
+            for w, b in folded[:-1]:
+                h = torch.addmm(b, h, w.t()).relu_()
+            w, b = folded[-1]
+            outs.append(torch.mm(h, w.t()).view(n, k, -1).amax(1).add_(b).relu_())
+        return torch.cat(outs, 0).view(bsz, length, -1)
 
 
 class ShapeBranch(nn.Module):
