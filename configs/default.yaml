@@ -153,6 +153,10 @@ loop_closure:
   radius_top_k: 2
   max_verifications: 5
   max_accepted: 1
+  max_drift_fraction: 0.1
+  max_drift_base_m: 5.0
+  max_drift_rotation_deg: 15.0
+  max_drift_deg_per_100m: 3.0
   descriptor:
     pair_bin_m: 4.0
     pair_max_distance_m: 60.0
@@ -165,7 +169,7 @@ loop_closure:
   verify:
     registration:
       coarse:
-        ransac_hypotheses: 5000
+        ransac_hypotheses: 2000
         ransac_inlier_threshold_m: 1.0
         min_triangle_area_m2: 0.5
         min_spread_m: 0.2
@@ -188,12 +192,12 @@ loop_closure:
         overlap_distance_m: 0.75
         structure_max_abs_normal_z: 0.7
       min_fitness: 0.5
-      min_structure_overlap: 0.35
+      min_structure_overlap: 0.4
       max_rmse_m: 0.35
-      min_translation_constraint: 0.02
+      min_translation_constraint: 0.08
       max_coarse_fine_translation_m: 2.0
       max_coarse_fine_rotation_deg: 5.0
-      min_coarse_inliers: 5
+      min_coarse_inliers: 8
     max_translation_m: 10.0
     prepared_cache_size: 16
 viz:

@@ -284,12 +284,13 @@ class LoopDescriptorConfig(_Strict):
 
 def _loop_registration_default() -> RegistrationConfig:
     return RegistrationConfig(
-        coarse=CoarseRegistrationConfig(ransac_hypotheses=5000, min_inliers=5, min_inlier_ratio=0.05),
+        coarse=CoarseRegistrationConfig(ransac_hypotheses=2000, min_inliers=5, min_inlier_ratio=0.05),
         fine=FineRegistrationConfig(voxel_sizes_m=[1.0, 0.5], overlap_distance_m=0.75),
         min_fitness=0.5,
-        min_structure_overlap=0.35,
+        min_structure_overlap=0.4,
         max_rmse_m=0.35,
-        min_coarse_inliers=5,
+        min_translation_constraint=0.08,
+        min_coarse_inliers=8,
     )
 
 
@@ -332,6 +333,14 @@ class LoopClosureConfig(_Strict):
     radius_top_k: int = Field(2, ge=0, le=100, description="at most this many radius candidates (most similar first)")
     max_verifications: int = Field(5, ge=1, le=100, description="at most this many candidates verified per query")
     max_accepted: int = Field(1, ge=1, le=100, description="stop verifying a query after this many accepted loops")
+    max_drift_fraction: float = Field(
+        0.1, ge=0.0, description="reject a verified loop implying an odometry correction above this x path length between the keyframes + max_drift_base_m (0: off)"
+    )
+    max_drift_base_m: float = Field(5.0, ge=0.0, description="drift allowance independent of the path length")
+    max_drift_rotation_deg: float = Field(
+        15.0, ge=0.0, description="reject a verified loop implying a rotation correction above this + max_drift_deg_per_100m x path (with max_drift_fraction > 0)"
+    )
+    max_drift_deg_per_100m: float = Field(3.0, ge=0.0, description="rotation drift allowance per 100 m of path")
     descriptor: LoopDescriptorConfig = Field(default_factory=LoopDescriptorConfig)
     verify: LoopVerifyConfig = Field(default_factory=LoopVerifyConfig)
 

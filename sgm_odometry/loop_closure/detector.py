@@ -13,6 +13,13 @@ verified most similar first by an injected ``verify(query, candidate) -> Verific
 (default: :class:`~sgm_odometry.loop_closure.verify.GeometricVerifier`), best local score first; at most ``max_verifications`` per
 query, stopping after ``max_accepted`` accepted loops. Every verified candidate is returned, accepted or
 rejected with its reason.
+
+Drift plausibility (``max_drift_fraction > 0``): a verified loop is still rejected when the correction it
+implies to the odometry, ``inv(T_cand_query_odometry) @ T_candidate_query``, exceeds
+``max_drift_base_m + max_drift_fraction * path`` in translation or ``max_drift_rotation_deg +
+max_drift_deg_per_100m * path / 100`` in rotation, with ``path`` the odometry path length between the two
+keyframes. The bound grows with the distance driven, so drifted revisits pass; it stops perceptual aliases
+(two far-apart places that register well) from entering the pose graph.
 """
 
 from __future__ import annotations
@@ -24,7 +31,10 @@ from typing import TYPE_CHECKING, Callable, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from dataclasses import replace
+
 from sgm_odometry.config import LoopClosureConfig
+from sgm_odometry.geometry.se3 import rotation_angle_rad, se3_inverse
 from sgm_odometry.loop_closure.descriptor import DescriptorParams, local_match_score
 from sgm_odometry.loop_closure.keyframes import Keyframe, KeyframeDatabase
 
@@ -184,6 +194,37 @@ class LoopDetector:
             )
         return out
 
+    def implausible_drift(
+        self,
+        query: Keyframe,
+        candidate_keyframe: int,
+        T_candidate_query: NDArray[np.float64] | None,
+        T_world_query: NDArray[np.float64] | None = None,
+    ) -> str | None:
+        """None when the loop's implied odometry correction is within the drift bound, else the reason."""
+        cfg = self.config
+        if cfg.max_drift_fraction <= 0 or T_candidate_query is None:
+            return None
+        db = self.database
+        T_q = np.asarray(query.T_world_lidar if T_world_query is None else T_world_query, dtype=np.float64)
+        T_odom = se3_inverse(db.poses[candidate_keyframe]) @ T_q  # candidate <- query by odometry
+        E = se3_inverse(T_odom) @ np.asarray(T_candidate_query, dtype=np.float64)
+        if 0 <= query.keyframe_id < len(db):
+            path_q = float(db.path_lengths_m[query.keyframe_id])
+        else:
+            path_q = db.path_length_to(query.T_world_lidar)
+        path = max(0.0, path_q - float(db.path_lengths_m[candidate_keyframe]))
+        dt = float(np.linalg.norm(E[:3, 3]))
+        dr = float(np.degrees(rotation_angle_rad(E[:3, :3])))
+        t_max = cfg.max_drift_base_m + cfg.max_drift_fraction * path
+        r_max = cfg.max_drift_rotation_deg + cfg.max_drift_deg_per_100m * path / 100.0
+        if dt > t_max or dr > r_max:
+            return (
+                f"implausible drift: loop implies an odometry correction of {dt:.1f} m / {dr:.1f} deg after "
+                f"{path:.0f} m of path (allowed {t_max:.1f} m / {r_max:.1f} deg)"
+            )
+        return None
+
     def detect(self, query: Keyframe, T_world_query: NDArray[np.float64] | None = None) -> LoopDetection:
         """Retrieve candidates for ``query`` and verify them; returns accepted and rejected loops."""
         cands = self.candidates(query, T_world_query) if self.config.enabled else []
@@ -191,6 +232,10 @@ class LoopDetector:
         rejected: list[LoopResult] = []
         for c in cands[: self.config.max_verifications]:
             res = self.verify(query, self.database[c.candidate_keyframe])
+            if res.accepted:
+                why = self.implausible_drift(query, c.candidate_keyframe, res.T_candidate_query, T_world_query)
+                if why is not None:
+                    res = replace(res, accepted=False, reason=why)
             lr = LoopResult(c, res)
             if res.accepted:
                 accepted.append(lr)

@@ -218,8 +218,8 @@ class KeyframeSelector:
 class KeyframeDatabase:
     """All keyframes of a run, with their global descriptors stacked for retrieval by one matrix product.
 
-    Memory: the sum of :attr:`Keyframe.nbytes` plus 4 * D bytes (descriptor matrix) and 128 bytes (current
-    pose) per keyframe; nothing else grows with the sequence.
+    Memory: the sum of :attr:`Keyframe.nbytes` plus 4 * D bytes (descriptor matrix) and 144 bytes (current
+    pose, frame index, path length) per keyframe; nothing else grows with the sequence.
     """
 
     def __init__(self) -> None:
@@ -227,6 +227,7 @@ class KeyframeDatabase:
         self._desc = np.zeros((0, 0), dtype=np.float32)
         self._poses = np.zeros((0, 4, 4))
         self._frames = np.zeros(0, dtype=np.int64)
+        self._path = np.zeros(0)
         self._n = 0
 
     def __len__(self) -> int:
@@ -243,11 +244,13 @@ class KeyframeDatabase:
         desc = np.zeros((cap, dim), dtype=np.float32)
         poses = np.tile(np.eye(4), (cap, 1, 1))
         frames = np.full(cap, -1, dtype=np.int64)
+        path = np.zeros(cap)
         if self._n:
             desc[: self._n] = self._desc[: self._n]
             poses[: self._n] = self._poses[: self._n]
             frames[: self._n] = self._frames[: self._n]
-        self._desc, self._poses, self._frames = desc, poses, frames
+            path[: self._n] = self._path[: self._n]
+        self._desc, self._poses, self._frames, self._path = desc, poses, frames, path
 
     def add(self, keyframe: Keyframe) -> Keyframe:
         """Insert a keyframe; returns it with its ``keyframe_id`` set. Frame indices must increase."""
@@ -265,6 +268,7 @@ class KeyframeDatabase:
         self._desc[self._n] = kf.descriptor.global_vec
         self._poses[self._n] = kf.T_world_lidar
         self._frames[self._n] = kf.frame_index
+        self._path[self._n] = self.path_length_to(kf.T_world_lidar)
         self._n += 1
         return kf
 
@@ -282,6 +286,19 @@ class KeyframeDatabase:
     def poses(self) -> Array:
         """(N, 4, 4) current pose estimate ``T_world_lidar`` of each keyframe (a view)."""
         return self._poses[: self._n]
+
+    @property
+    def path_lengths_m(self) -> NDArray[np.float64]:
+        """(N,) odometry path length [m] from the first keyframe to each keyframe (insertion poses, a view)."""
+        return self._path[: self._n]
+
+    def path_length_to(self, T_world_lidar: Array) -> float:
+        """Path length [m] of the first keyframe to a new pose via the last keyframe (insertion poses)."""
+        if self._n == 0:
+            return 0.0
+        last = self._keyframes[self._n - 1].T_world_lidar
+        step = float(np.linalg.norm(np.asarray(T_world_lidar, dtype=np.float64)[:3, 3] - last[:3, 3]))
+        return float(self._path[self._n - 1]) + step
 
     def update_poses(self, T_world_lidar: Array, keyframe_ids: NDArray[np.int64] | None = None) -> None:
         """Replace the current pose of keyframes (e.g. after pose-graph optimisation).
@@ -305,7 +322,7 @@ class KeyframeDatabase:
     def nbytes(self) -> int:
         """Bytes held: keyframe arrays plus the stacked descriptor/pose/frame buffers (allocated capacity)."""
         return sum(k.nbytes for k in self._keyframes) + int(
-            self._desc.nbytes + self._poses.nbytes + self._frames.nbytes
+            self._desc.nbytes + self._poses.nbytes + self._frames.nbytes + self._path.nbytes
         )
 
     def bytes_per_keyframe(self) -> float:

@@ -11,7 +11,9 @@ odometry prior, so drifted and reverse-direction revisits work):
    (``sgm_odometry.registration.fine.refine_icp``);
 4. verdict: ``sgm_odometry.registration.pipeline.verdict`` (RANSAC inliers, ICP fitness, structure
    overlap, translation constraint, inlier RMSE, coarse/fine agreement) with the loop thresholds of
-   ``LoopVerifyConfig.registration``.
+   ``LoopVerifyConfig.registration``, plus ``max_translation_m``: a loop edge between keyframes farther
+   apart than that is rejected even when the registration looks right (the evaluation protocol counts
+   accepted loops with GT distance > 20 m as false, and long-baseline edges are the riskiest).
 
 Frames: query = source, candidate = target; ``T_candidate_query`` maps query LiDAR points into the
 candidate's LiDAR frame (the loop edge between the two keyframe poses).
@@ -119,6 +121,16 @@ class GeometricVerifier:
                 coarse.n_inliers,
                 details,
             )
+        t_coarse = float(np.linalg.norm(coarse.T_target_source[:3, 3]))
+        if t_coarse > self.config.max_translation_m + reg.max_coarse_fine_translation_m:  # ICP could not fix it
+            return VerificationResult(
+                False,
+                coarse.T_target_source,
+                0.0,
+                f"too far: coarse loop translation {t_coarse:.1f} m > max_translation_m {self.config.max_translation_m}",
+                coarse.n_inliers,
+                details,
+            )
         fine = refine_icp(self._prepared(query), self._prepared(candidate), coarse.T_target_source, reg.fine)
         details.update(
             fitness=fine.fitness,
@@ -131,6 +143,12 @@ class GeometricVerifier:
         )
         accepted, quality, reason = verdict(fine, coarse, reg)
         T = fine.T_target_source if fine.ok else coarse.T_target_source
+        t_loop = float(np.linalg.norm(T[:3, 3]))
+        details["translation_m"] = t_loop
+        if t_loop > self.config.max_translation_m:
+            far = f"too far: loop translation {t_loop:.1f} m > max_translation_m {self.config.max_translation_m}"
+            reason = far if accepted else f"{reason}; {far}"
+            accepted = False
         return VerificationResult(
             bool(accepted), T, float(quality), "accepted" if accepted else str(reason), coarse.n_inliers, details
         )

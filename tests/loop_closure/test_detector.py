@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sgm_odometry.config import LoopClosureConfig
+from sgm_odometry.geometry.se3 import se3_inverse
 from sgm_odometry.loop_closure.detector import LoopDetector
 from sgm_odometry.loop_closure.keyframes import KeyframeDatabase, make_keyframe
 from sgm_odometry.loop_closure.verify import VerificationResult
@@ -62,7 +63,9 @@ def test_min_frame_gap_radius_or_and_rejections_with_reasons() -> None:
 
     # frame 160 lets keyframe 12 (frame 120) in; a 6 m radius around the (drifted) odometry pose at x = 15 m
     # adds keyframes 2..4 as radius candidates even though their descriptors do not match
-    cfg = LoopClosureConfig(min_frame_gap=40, top_k=3, radius_m=6.0, radius_top_k=3, max_verifications=10)
+    cfg = LoopClosureConfig(
+        min_frame_gap=40, top_k=3, radius_m=6.0, radius_top_k=3, max_verifications=10, max_drift_fraction=0.0
+    )
     det = LoopDetector(cfg, db, verify=verify)
     q = make_keyframe(160, se3(0.0, (5.0 * 3, 0.0, 0.0)), inst, _NO_PTS)
     cands = det.candidates(q)
@@ -73,7 +76,7 @@ def test_min_frame_gap_radius_or_and_rejections_with_reasons() -> None:
     assert [r.candidate.candidate_keyframe for r in out.accepted] == [12]
     assert calls[0] == 12 and len(calls) == 1  # max_accepted = 1 stops after the first acceptance
 
-    cfg = LoopClosureConfig(min_frame_gap=40, top_k=3, radius_m=6.0, radius_top_k=3, max_accepted=5)
+    cfg = LoopClosureConfig(min_frame_gap=40, top_k=3, radius_m=6.0, radius_top_k=3, max_accepted=5, max_drift_fraction=0)
     calls.clear()
     out = LoopDetector(cfg, db, verify=verify).detect(q)
     assert len(out.accepted) == 1 and len(out.rejected) >= 3
@@ -91,3 +94,26 @@ def test_disabled_detector_and_empty_database() -> None:
     db, _ = _db_of_places(3)
     det = LoopDetector(LoopClosureConfig(enabled=False, radius_m=100.0), db, verify=lambda q, c: 1 / 0)
     assert det.detect(q).candidates == ()
+
+
+def test_drift_gate_rejects_loops_implying_implausible_odometry_corrections() -> None:
+    db, places = _db_of_places(30)  # keyframe i at odometry x = 5 i, path length 5 i
+    assert db.path_lengths_m[12] == 60.0
+    _, inst = observe(places[12], se3(180.0, (1.0, 0.0, 0.0)), seed=99)
+    # the query comes back along the line to x = 63 m after keyframe 29 (x = 145 m): path 145 + 82 - 60 = 167 m
+    T_w_q = se3(180.0, (63.0, 0.0, 0.0))
+    q = make_keyframe(400, T_w_q, inst, _NO_PTS)
+    T_odom = se3_inverse(db.poses[12]) @ T_w_q  # what odometry says: 3 m apart, turned around
+
+    def run(T_loop):
+        det = LoopDetector(LoopClosureConfig(min_frame_gap=40, top_k=1),
+                           db, verify=lambda a, b: VerificationResult(True, T_loop, 0.9, "accepted", 9))
+        return det.detect(q)
+
+    drift = se3(4.0, (6.0, -8.0, 0.0))  # 10 m / 4 deg of drift after 167 m: plausible (limit 21.7 m / 20 deg)
+    assert len(run(T_odom @ drift).accepted) == 1
+    far = se3(0.0, (20.0, 15.0, 0.0))  # 25 m: an alias, not drift
+    out = run(T_odom @ far)
+    assert not out.accepted and out.rejected[0].verification.reason.startswith("implausible drift")
+    turned = se3(90.0, (0.0, 0.0, 0.0))  # a 90 deg correction is not drift either
+    assert not run(T_odom @ turned).accepted

@@ -35,9 +35,10 @@ def revisit():
     T_w_q = se3(180.0, (3.0, -2.0, 0.0))  # driving back the other way, 3.6 m beside the first visit
     db = KeyframeDatabase()
     cand = db.add(_kf(place, T_w_c, seed=1, frame=10))
-    db.add(_kf(make_place(22), se3(), seed=2, frame=20))  # an unrelated place
-    # odometry has drifted by 25 m and 20 deg: the verifier must not rely on it
-    query = db.add(_kf(place, T_w_q, seed=3, frame=400, T_odom=se3(200.0, (28.0, 10.0, 0.0)) ))
+    db.add(_kf(make_place(22), se3(), seed=2, frame=20, T_odom=se3(0.0, (150.0, 0.0, 0.0))))  # unrelated place
+    # after 280 m of path the odometry has drifted by 20 m and 15 deg: the verifier must not rely on it (the
+    # detector's drift gate allows 5 m + 10 % of the path and 15 deg + 3 deg / 100 m)
+    query = db.add(_kf(place, T_w_q, seed=3, frame=400, T_odom=se3(195.0, (20.0, 8.0, 0.0))))
     return db, cand, query, se3_inverse(T_w_c) @ T_w_q
 
 
