@@ -328,8 +328,9 @@ class AttentionLayer(nn.Module):
     """Attention of queries x (B, L, d) over a source set (B, S, d) (paper eq. 5-12).
 
     Self-attention: source = x (same scene); cross-attention: source = the other scene. q = W1 x + b1,
-    [k; v] = [W2; W3] src + b. With ``residual`` the message is projected and added back with LayerNorm and
-    a feed-forward block; without, the output is the plain weighted sum of values as in the paper.
+    [k; v] = [W2; W3] src + b. With ``residual`` the message is projected and added back with LayerNorm
+    (and, with ``ffn``, a feed-forward block); without, the output is the plain weighted sum of values as in
+    the paper. Padded sources get zero weight.
     """
 
     def __init__(self, dim: int, heads: int, residual: bool, ffn: bool = False) -> None:
