@@ -157,6 +157,7 @@ loop_closure:
   max_drift_base_m: 5.0
   max_drift_rotation_deg: 15.0
   max_drift_deg_per_100m: 3.0
+  correspondences: both
   descriptor:
     pair_bin_m: 4.0
     pair_max_distance_m: 60.0

@@ -341,6 +341,9 @@ class LoopClosureConfig(_Strict):
         15.0, ge=0.0, description="reject a verified loop implying a rotation correction above this + max_drift_deg_per_100m x path (with max_drift_fraction > 0)"
     )
     max_drift_deg_per_100m: float = Field(3.0, ge=0.0, description="rotation drift allowance per 100 m of path")
+    correspondences: Literal["descriptor", "matcher", "both"] = Field(
+        "both", description="verification correspondences: descriptor proposals, the instance matcher, or their union"
+    )
     descriptor: LoopDescriptorConfig = Field(default_factory=LoopDescriptorConfig)
     verify: LoopVerifyConfig = Field(default_factory=LoopVerifyConfig)
 

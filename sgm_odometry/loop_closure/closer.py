@@ -1,0 +1,153 @@
+"""The loop closer the SLAM pipeline drives: keyframe selection + database + detection, one call per frame.
+
+``LoopCloser.add_frame(scan, instances, graph, T_world_lidar)`` decides whether the frame becomes a keyframe
+(travelled distance / rotation since the last one, odometry poses), stores it, retrieves and verifies loop
+candidates for it, and returns ``(is_keyframe, decisions)``; each decision is a
+:class:`~sgm_odometry.io.loops_csv.LoopRecord` (``query_frame, match_frame, accepted, score, n_matches,
+reason, T_match_query``; ``T_match_query`` maps query LiDAR points into the matched keyframe's LiDAR frame),
+the shape the pipeline's ``LoopDecision`` protocol and ``loops.csv`` expect.
+
+Correspondences for verification (``loop_closure.correspondences``): ``descriptor`` (instance-descriptor
+proposals, no network), ``matcher`` (the injected instance matcher, e.g. DeepSGM), or ``both`` (the union:
+RANSAC picks the consistent subset, so an untrained or failing matcher cannot lose a loop the descriptors
+find). Without a matcher, ``descriptor`` is used.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sgm_odometry.config import Config, LoopClosureConfig
+from sgm_odometry.loop_closure.descriptor import DescriptorParams
+from sgm_odometry.loop_closure.detector import LoopDetection, LoopDetector
+from sgm_odometry.loop_closure.keyframes import KeyframeDatabase, KeyframeSelector, make_keyframe
+from sgm_odometry.types import InstanceGraph, Instances, Matches, Scan
+
+if TYPE_CHECKING:
+    from sgm_odometry.io.loops_csv import LoopRecord
+    from sgm_odometry.loop_closure.keyframes import Keyframe
+    from sgm_odometry.loop_closure.verify import VerificationResult
+
+log = logging.getLogger(__name__)
+
+
+class InstanceMatcherLike(Protocol):
+    def match(self, inst_x: Instances, graph_x: InstanceGraph, inst_y: Instances, graph_y: InstanceGraph) -> Matches:
+        ...
+
+
+def merge_matches(a: Matches, b: Matches, n_x: int, n_y: int) -> Matches:
+    """Union of two correspondence sets (duplicate pairs keep the higher score)."""
+    pairs = np.concatenate([a.pairs.reshape(-1, 2), b.pairs.reshape(-1, 2)]).astype(np.int64)
+    scores = np.concatenate([a.scores, b.scores]).astype(np.float64)
+    if pairs.shape[0] == 0:
+        return Matches(pairs, scores, np.arange(n_x, dtype=np.int64), np.arange(n_y, dtype=np.int64))
+    order = np.lexsort((-scores, pairs[:, 1], pairs[:, 0]))
+    pairs, scores = pairs[order], scores[order]
+    first = np.ones(pairs.shape[0], dtype=bool)
+    first[1:] = np.any(pairs[1:] != pairs[:-1], axis=1)
+    pairs, scores = pairs[first], scores[first]
+    return Matches(
+        pairs=pairs,
+        scores=scores,
+        unmatched_x=np.setdiff1d(np.arange(n_x), pairs[:, 0]).astype(np.int64),
+        unmatched_y=np.setdiff1d(np.arange(n_y), pairs[:, 1]).astype(np.int64),
+    )
+
+
+class CorrespondenceVerifier:
+    """Verify callable using descriptor proposals, an instance matcher, or both (see the module docstring)."""
+
+    def __init__(self, config: LoopClosureConfig, matcher: InstanceMatcherLike | None = None) -> None:
+        from sgm_odometry.loop_closure.verify import GeometricVerifier
+
+        self.geometric = GeometricVerifier(config.verify, config.descriptor)
+        self.matcher = matcher
+        self.mode = config.correspondences if matcher is not None else "descriptor"
+
+    def _matcher_matches(self, query: "Keyframe", candidate: "Keyframe") -> Matches | None:
+        if self.matcher is None or query.graph is None or candidate.graph is None:
+            return None
+        try:
+            return self.matcher.match(query.instances, query.graph, candidate.instances, candidate.graph)
+        except Exception as err:  # noqa: BLE001 - a failing matcher must not stop the run; proposals remain
+            log.warning("loop verification: matcher failed (%s); using descriptor proposals", err)
+            return None
+
+    def __call__(self, query: "Keyframe", candidate: "Keyframe") -> "VerificationResult":
+        nq, nc = len(query.instances), len(candidate.instances)
+        if self.mode == "descriptor":
+            return self.geometric(query, candidate)
+        m = self._matcher_matches(query, candidate)
+        if self.mode == "matcher" and m is not None:
+            return self.geometric.verify_matches(query, candidate, m)
+        proposals = self.geometric.propose(query, candidate)
+        both = proposals if m is None else merge_matches(m, proposals, nq, nc)
+        return self.geometric.verify_matches(query, candidate, both)
+
+
+class LoopCloser:
+    """Keyframes + loop detection for the pipeline (``add_frame``); memory grows with keyframes only.
+
+    Args:
+        config: loop-closure settings.
+        matcher: optional instance matcher used as a correspondence source for verification.
+    """
+
+    def __init__(self, config: LoopClosureConfig, matcher: InstanceMatcherLike | None = None) -> None:
+        self.config = config
+        self.selector = KeyframeSelector(
+            config.keyframe_distance_m, config.keyframe_rotation_deg, config.keyframe_max_frame_gap
+        )
+        self.database = KeyframeDatabase()
+        self.detector = LoopDetector(config, self.database, verify=CorrespondenceVerifier(config, matcher))
+        self._params = DescriptorParams.from_config(config.descriptor)
+        self.last_detection: LoopDetection | None = None
+
+    def add_frame(
+        self,
+        scan: Scan,
+        instances: Instances,
+        graph: InstanceGraph | None,
+        T_world_lidar: NDArray[np.float64],
+        matcher_features: NDArray[np.floating] | None = None,
+    ) -> tuple[bool, list["LoopRecord"]]:
+        """Offer a processed frame (odometry pose ``T_world_lidar``); returns (became a keyframe, decisions)."""
+        if not self.selector.update(scan.frame_index, T_world_lidar):
+            return False, []
+        kf = self.database.add(
+            make_keyframe(
+                scan.frame_index,
+                T_world_lidar,
+                instances,
+                scan.points,
+                graph=graph,
+                matcher_features=matcher_features,
+                scan_voxel_m=self.config.scan_voxel_m,
+                scan_max_range_m=self.config.scan_max_range_m,
+                keep_fps_points=self.config.keep_fps_points,
+                descriptor_params=self._params,
+                timestamp_s=scan.timestamp_s,
+            )
+        )
+        if not self.config.enabled:
+            return True, []
+        det = self.detector.detect(kf)
+        self.last_detection = det
+        records = [r.to_record() for r in (*det.accepted, *det.rejected)]
+        return True, records
+
+    def nbytes(self) -> int:
+        """Bytes held by the keyframe database."""
+        return self.database.nbytes()
+
+
+def make_loop_closer(config: Config, matcher: InstanceMatcherLike | None = None) -> LoopCloser | None:
+    """The pipeline's loop closer from the root config (None when ``loop_closure.enabled`` is false)."""
+    if not config.loop_closure.enabled:
+        return None
+    return LoopCloser(config.loop_closure, matcher)
