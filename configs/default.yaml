@@ -220,3 +220,48 @@ simulation:
   dropout_prob: 0.005
   detection_range_m: 62.0
   ray_threads: 0
+training:
+  seed: 0
+  train_sequences:
+  - '00'
+  - '01'
+  - '02'
+  - '03'
+  - '04'
+  - '05'
+  val_sequences:
+  - '06'
+  - '07'
+  frame_stride: 5
+  consecutive_every: 2
+  max_frames_per_sequence: null
+  cache_dir: null
+  pair_bin_edges_m:
+  - 0.0
+  - 3.0
+  - 10.0
+  - 20.0
+  - 35.0
+  pair_bin_weights:
+  - 0.3
+  - 0.3
+  - 0.2
+  - 0.2
+  min_gt_matches: 3
+  epochs: 20
+  pairs_per_epoch: 1024
+  val_pairs: 192
+  batch_size: 32
+  learning_rate: 0.001
+  lr_decay_per_epoch: 0.95
+  weight_decay: 0.0
+  grad_clip_norm: 1.0
+  threads: 2
+  max_minutes: 60.0
+  select_metric: val_f1
+  augment:
+    max_yaw_deg: 180.0
+    translation_jitter_m: 1.0
+    z_jitter_m: 0.1
+    max_dropout: 0.2
+    max_centroid_noise_m: 0.1

@@ -383,6 +383,66 @@ class SimulationConfig(_Strict):
     ray_threads: int = Field(0, ge=0, description="ray-casting threads (0: all cores)")
 
 
+class TrainingAugmentConfig(_Strict):
+    """Augmentation of each training pair (matching/pair_dataset.py), each side independently."""
+
+    max_yaw_deg: float = Field(180.0, ge=0.0, le=180.0, description="yaw uniform in [-max, max] (180: any, reverse revisits)")
+    translation_jitter_m: float = Field(1.0, ge=0.0, description="horizontal offset uniform in a disc of this radius")
+    z_jitter_m: float = Field(0.1, ge=0.0, description="vertical offset uniform in [-z, z]")
+    max_dropout: float = Field(0.2, ge=0.0, lt=1.0, description="a fraction uniform in [0, max] of the instances is dropped")
+    max_centroid_noise_m: float = Field(0.1, ge=0.0, description="per pair sigma uniform in [0, max] of Gaussian centroid noise")
+
+
+class TrainingConfig(_Strict):
+    """Matcher training (matching/training.py, ``sgm-odometry train``): data, pairs, optimiser, budget."""
+
+    seed: int = Field(0, description="seed of the simulated worlds, pair sampling, augmentation and initialisation")
+    train_sequences: list[str] = Field(default_factory=lambda: ["00", "01", "02", "03", "04", "05"], min_length=1)
+    val_sequences: list[str] = Field(default_factory=lambda: ["06", "07"], min_length=1)
+    frame_stride: int = Field(5, ge=1, description="cache every n-th frame of a sequence")
+    consecutive_every: int = Field(2, ge=0, description="also cache the next frame of every n-th cached frame (0: never)")
+    max_frames_per_sequence: int | None = Field(None, ge=2, description="cache at most this many frames per sequence")
+    cache_dir: str | None = Field(None, description="instance cache root (null: $XDG_CACHE_HOME/sgm-odometry/instances)")
+    pair_bin_edges_m: list[float] = Field(
+        default_factory=lambda: [0.0, 3.0, 10.0, 20.0, 35.0], min_length=2, description="pair distance bins [m] (GT positions)"
+    )
+    pair_bin_weights: list[float] = Field(
+        default_factory=lambda: [0.3, 0.3, 0.2, 0.2], min_length=1, description="sampling probability of each distance bin"
+    )
+    min_gt_matches: int = Field(3, ge=0, description="pairs with fewer GT correspondences are resampled")
+    epochs: int = Field(20, ge=1, description="training epochs")
+    pairs_per_epoch: int = Field(1024, ge=1, description="training pairs drawn per epoch")
+    val_pairs: int = Field(192, ge=1, description="fixed validation pairs (val_sequences, yaw-augmented)")
+    batch_size: int = Field(32, ge=1, description="pairs per optimiser step (paper: 32)")
+    learning_rate: float = Field(1e-3, gt=0.0, description="Adam learning rate")
+    lr_decay_per_epoch: float = Field(0.95, gt=0.0, le=1.0, description="learning rate factor after each epoch")
+    weight_decay: float = Field(0.0, ge=0.0, description="Adam weight decay")
+    grad_clip_norm: float = Field(1.0, ge=0.0, description="gradient norm clip (0: off)")
+    threads: int = Field(2, ge=1, description="torch CPU threads while training")
+    max_minutes: float = Field(60.0, ge=0.0, description="stop starting epochs once the next would exceed this (0: no limit)")
+    select_metric: Literal["val_f1", "val_loss"] = Field(
+        "val_f1", description="best checkpoint: highest F1 of validation IP/IR at T, or lowest validation loss"
+    )
+    augment: TrainingAugmentConfig = Field(default_factory=TrainingAugmentConfig)
+
+    @field_validator("pair_bin_weights")
+    @classmethod
+    def _weights_ok(cls, v: list[float], info: Any) -> list[float]:
+        edges = info.data.get("pair_bin_edges_m")
+        if edges is not None and len(v) != len(edges) - 1:
+            raise ValueError(f"need one weight per distance bin ({len(edges) - 1}), got {len(v)}")
+        if any(w < 0 for w in v) or sum(v) <= 0:
+            raise ValueError("bin weights must be >= 0 and not all 0")
+        return v
+
+    @field_validator("pair_bin_edges_m")
+    @classmethod
+    def _edges_ok(cls, v: list[float]) -> list[float]:
+        if any(b <= a for a, b in zip(v, v[1:])) or v[0] < 0:
+            raise ValueError("bin edges must be >= 0 and increasing")
+        return v
+
+
 class Config(_Strict):
     """Root configuration."""
 
@@ -396,6 +456,7 @@ class Config(_Strict):
     loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
     viz: VizConfig = Field(default_factory=VizConfig)
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
+    training: TrainingConfig = Field(default_factory=TrainingConfig)
 
 
 # --------------------------------------------------------------------------------------------------
