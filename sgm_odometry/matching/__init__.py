@@ -8,6 +8,7 @@ Modules (import them directly; this package itself imports nothing heavy):
   matcher            DeepSGMMatcher facade, weights file format, hard mutual matches
   augment            rigid / yaw augmentation of instance sets (numpy)
   synthetic          synthetic instance sets and pairs for tests and benchmarks (numpy)
+  metrics            precision / recall / F1 of hard matches against ground truth (numpy)
 
 :func:`make_matcher` (torch imported on call) returns a loaded ``DeepSGMMatcher`` or None without weights.
 """
