@@ -133,7 +133,7 @@ class LoopDetector:
         self.config = config or LoopClosureConfig()
         self.database = database if database is not None else KeyframeDatabase()
         self._verify = verify
-        self._params = DescriptorParams.from_config(self.config.descriptor)
+        self.params = DescriptorParams.from_config(self.config.descriptor)
 
     @property
     def verify(self) -> VerifyFn:
@@ -172,7 +172,7 @@ class LoopDetector:
         local: dict[int, float] = {}
         for c in np.union1d(pre, by_radius).tolist():
             kf = db[int(eligible[c])]
-            local[c] = local_match_score(query.instances, query.descriptor, kf.instances, kf.descriptor, self._params)
+            local[c] = local_match_score(query.instances, query.descriptor, kf.instances, kf.descriptor, self.params)
         ranked = sorted((c for c in pre.tolist() if local[c] >= cfg.min_local_score), key=lambda c: -local[c])
         desc_set, rad_set = set(ranked[: cfg.top_k]), set(by_radius.tolist())
         chosen = sorted(desc_set | rad_set, key=lambda c: (-local[c], -float(sims[c])))

@@ -24,6 +24,7 @@ from sgm_odometry.geometry.se3 import rotation_angle_rad, se3_inverse
 from sgm_odometry.loop_closure.descriptor import local_match_score, similarity
 from sgm_odometry.loop_closure.keyframes import KeyframeDatabase, make_keyframe
 from sgm_odometry.loop_closure.verify import GeometricVerifier
+from sgm_odometry.registration.coarse import register_instances
 from sgm_odometry.registration.fine import refine_icp
 from sgm_odometry.semantics.instances import extract_instances
 
@@ -83,6 +84,11 @@ def main() -> None:
     r = v(kf_r, kf[52])
     e = err(r.T_candidate_query @ Rz, T_gt)
     print(f"\n4501 turned 180 deg -> 52: acc={r.accepted} inl={r.n_matches} err {e[0]:.2f} m {e[1]:.2f} deg  {r.reason}")
+    co = register_instances(kf[4501].instances, kf[52].instances, v.propose(kf[4501], kf[52]),
+                            cfg.verify.registration.coarse)
+    e = err(co.T_target_source, T_gt)
+    print(f"RANSAC only (descriptor proposals) 4501 -> 52: {co.n_inliers}/{co.n_correspondences} inliers, "
+          f"err {e[0]:.2f} m {e[1]:.2f} deg")
     icp = refine_icp(kf[4501].scan_xyz_m, kf[52].scan_xyz_m, np.eye(4), cfg.verify.registration.fine)
     e = err(icp.T_target_source, T_gt)
     print(f"plain ICP 4501 -> 52 from identity: err {e[0]:.2f} m {e[1]:.2f} deg, fitness {icp.fitness:.3f}")

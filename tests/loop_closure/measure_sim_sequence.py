@@ -94,7 +94,7 @@ def main() -> None:
             t1 = time.perf_counter()
             inst = extract_instances(Scan(f, fr.points, fr.semantic_raw, fr.instance_id), sem)
             kfs.append(make_keyframe(f, T_odom, inst, fr.points, scan_voxel_m=cfg.scan_voxel_m,
-                                     scan_max_range_m=cfg.scan_max_range_m, descriptor_params=det._params))
+                                     scan_max_range_m=cfg.scan_max_range_m, descriptor_params=det.params))
             t_sim += t1 - t0
             t_kf += time.perf_counter() - t1
         if cache is not None:
@@ -103,7 +103,7 @@ def main() -> None:
     # stage 2: detection, keyframe by keyframe (descriptors recomputed: cheap, follows the current params)
     loops, rej, t_det = [], [], 0.0
     for k in kfs:
-        k = replace(k, descriptor=compute_descriptor(k.instances, det._params))
+        k = replace(k, descriptor=compute_descriptor(k.instances, det.params))
         kf = db.add(k)
         t2 = time.perf_counter()
         out = det.detect(kf)
