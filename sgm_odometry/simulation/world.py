@@ -4,7 +4,8 @@ The road network is the route itself: the positions the car drives through, resa
 street centrelines (a revisit drives the same street, so the world stays the same). Everything else is a
 function of the world position only (never of the order tiles are generated in):
 
-* fields: smooth value noise gives each place an *urbanity* (open country / suburban / urban) and other
+* fields: smooth value noise gives each place an *urbanity* (country / suburban / urban), open land (fields
+  with hardly any objects, where instance-based registration must fall back to KISS-ICP) and other
   low-frequency choices (parking lane, forest); road, parking and sidewalk widths follow from the urbanity
   of the nearest road sample;
 * ground: a height field mesh per tile, labelled through a 0.2 m raster (road, parking, sidewalk, terrain);
@@ -15,7 +16,9 @@ function of the world position only (never of the order tiles are generated in):
   ids 252-259).
 
 Instance ids (upper 16 bits of the labels) are unique within 480 m x 480 m (12 x 12 tiles of 40 m) for
-static objects, and within the route for moving ones, and identical in every frame that sees the object.
+static objects (1..36864), within the route for moving ones (37000..39799 cars in the ego lane, 40000..64999
+the others), and identical in every frame that sees the object. A tree's trunk and crown (a sign's post and
+plate) share the object's id: (semantic, instance) identifies a part.
 """
 
 from __future__ import annotations
@@ -93,6 +96,7 @@ class RoadNetwork:
         xy: (S, 2) positions [m]; z_m: (S,) road surface height [m]; tangent: (S, 2) unit directions;
         s_m: (S,) arc length along the route [m]; urbanity: (S,) in [0, 1];
         road_half_m, parking_m, sidewalk_m: (S,) widths [m] of the road half, parking lane, sidewalk.
+        open_land: (S,) bool, open country (fields): hardly any objects, so few semantic instances.
     """
 
     xy: NDArray[np.float64]
@@ -103,6 +107,7 @@ class RoadNetwork:
     road_half_m: NDArray[np.float64]
     parking_m: NDArray[np.float64]
     sidewalk_m: NDArray[np.float64]
+    open_land: NDArray[np.bool_]
     tree: cKDTree
 
     @property
@@ -165,14 +170,15 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
         s = ss
     tan = np.gradient(xy, axis=0) if xy.shape[0] > 1 else np.array([[1.0, 0.0]])
     tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-9)
-    urb = value_noise(xy, 320.0, seed, 1)
-    urb = np.clip((urb - 0.2) / 0.6, 0.0, 1.0)
+    urb = 0.65 * value_noise(xy, 260.0, seed, 1) + 0.35 * value_noise(xy, 110.0, seed, 7)
+    urb = np.clip((urb - 0.25) / 0.5, 0.0, 1.0)
+    open_land = (urb <= 0.33) & (value_noise(xy, 240.0, seed, 6) > 0.75)
     wobble = value_noise(xy, 90.0, seed, 2)
     road_half = np.where(urb > 0.62, 3.7, np.where(urb > 0.33, 3.3, 3.0)) + 0.6 * wobble
     parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.35, 0.55)
     parking = np.where(parking_on & (urb > 0.33), 2.1, 0.0)
     sidewalk = np.where(urb > 0.62, 3.6, np.where(urb > 0.33, 2.6, 0.0)) + 0.8 * wobble * (urb > 0.33)
-    return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, cKDTree(xy))
+    return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, open_land, cKDTree(xy))
 
 
 # --- object layers ------------------------------------------------------------------------------------
@@ -210,6 +216,7 @@ LAYERS: tuple[Layer, ...] = (
     Layer("treeline", 27, 4.0, 6.5, "side", (1.5, 7.0), (0.75, 0.2, 0.0)),
     Layer("garden_tree", 17, 5.0, 5.0, "side", (1.0, 60.0), (0.0, 0.5, 0.15)),
     Layer("wood", 18, 4.5, 4.2, "side", (3.0, 120.0), (0.8, 0.55, 0.0)),
+    Layer("far_trees", 28, 3.5, 3.0, "side", (50.0, 64.0), (0.95, 0.0, 0.0)),
     Layer("bush", 19, 4.0, 3.5, "side", (0.5, 12.0), (0.45, 0.35, 0.0)),
     Layer("pole", 20, 5.0, 16.0, "park", (0.0, 3.0), (0.0, 0.8, 0.9), snap_m=0.45),
     Layer("utility_pole", 21, 8.0, 30.0, "road", (0.0, 4.0), (0.6, 0.0, 0.0), snap_m=2.0),
@@ -218,6 +225,9 @@ LAYERS: tuple[Layer, ...] = (
     Layer("bicycle", 24, 4.0, 2.0, "park", (0.4, 1.6), (0.0, 0.02, 0.08)),
     Layer("object", 25, 4.0, 4.0, "park", (0.3, 3.0), (0.02, 0.06, 0.12)),
 )
+
+
+OPEN_LAND_LAYERS = frozenset({"utility_pole", "fence", "far_trees"})
 
 
 def _zone(urbanity: NDArray[np.float64]) -> NDArray[np.int64]:
@@ -255,6 +265,12 @@ def place_layer(road: RoadNetwork, layer: Layer, seed: int, x0: float, y0: float
     beyond = d - ref
     zone = _zone(road.urbanity[idx])
     ok = (beyond >= layer.band_m[0]) & (beyond <= layer.band_m[1]) & (draw < np.asarray(layer.density)[zone])
+    if layer.name == "far_trees":  # tree lines beyond the 50 m label range close the horizon of open fields
+        ok &= road.open_land[idx]
+    elif layer.name not in OPEN_LAND_LAYERS:  # fields: only the odd fence and utility pole
+        ok &= ~road.open_land[idx]
+    elif layer.name == "fence":
+        ok &= ~road.open_land[idx] | (draw < 0.08)
     if layer.name == "parked":
         ok &= road.parking_m[idx] > 0
     if layer.name == "wood":  # woods are patches: a low-frequency forest field decides where
@@ -361,7 +377,7 @@ class World:
         code[d <= e_park] = _RASTER_CODES[PARKING]
         code[d <= e_road] = _RASTER_CODES[ROAD]
         # country lanes have a gravel shoulder (other-ground)
-        code[(zone == 0) & (d > e_road) & (d <= e_road + 0.8)] = _RASTER_CODES[OTHER_GROUND]
+        code[(zone == 0) & (d > e_road) & (d <= e_road + 0.8) & ~self.road.open_land[idx]] = _RASTER_CODES[OTHER_GROUND]
         return code
 
     def _instance_ids(self, ix: int, iy: int, n: int) -> NDArray[np.uint16]:
@@ -433,7 +449,7 @@ class World:
         if name == "hedge":
             length, h, w = 4 + 7 * u[:, 0], 1.1 + 1.1 * u[:, 1], 0.8 + 0.6 * u[:, 2]
             return boxes(np.c_[p.xy, z_t], np.c_[length, w, h], p.yaw, VEGETATION, self._sid(ids), REFLECTIVITY[VEGETATION] * refl_jit)
-        if name in ("street_tree", "garden_tree", "wood", "treeline"):
+        if name in ("street_tree", "garden_tree", "wood", "treeline", "far_trees"):
             trunk_h = 1.3 + 1.7 * u[:, 0]
             trunk_r = 0.1 + 0.15 * u[:, 1]
             crown_r = 2.0 + 2.8 * u[:, 2]
@@ -534,8 +550,9 @@ class World:
         n_slots = int(np.ceil(self.road.length_m / self._SLOT_M))
         slots = [k for k in range(max(lo, 0), min(hi, n_slots) + 1)]
         ms = [self._slot_movers(k) for k in slots]
+        lead = self._lane_traffic(t_s, s_route_m, ego_xy)
         if not ms or sum(m["kind"].size for m in ms) == 0:
-            return MeshBatch.empty()
+            return lead
         M = {k: np.concatenate([m[k] for m in ms]) for k in ms[0]}
         period = 2.0 * M["length"] / M["speed"]
         ph = (t_s / period + M["phase"]) % 1.0
@@ -561,8 +578,35 @@ class World:
                      refl_jit=0.85 + 0.3 * M["u"][veh][:, 7]),
             people(pos[ped], z_pos[ped] + np.where(e_park[ped] > e_road[ped], 0.12, 0.0), M["u"][ped],
                    M["id"][ped].astype(np.uint16), moving=True),
+            lead,
         ]
         return MeshBatch.concat(parts)
+
+    _LANE_WINDOW_S = 30.0
+
+    def _lane_traffic(self, t_s: float, s_route_m: float, ego_xy: NDArray[np.float64]) -> MeshBatch:
+        """A car ahead of and one behind the ego in its own lane, in 30 s windows (present by chance).
+
+        In each window the gap closes from 90 m to its minimum (12-35 m) and opens again, so cars come and go
+        far away, where the sensor hardly sees them.
+        """
+        k = int(np.floor(t_s / self._LANE_WINDOW_S))
+        tau = (t_s - k * self._LANE_WINDOW_S) / self._LANE_WINDOW_S
+        rng = np.random.default_rng([self.seed, 93, k])
+        present = rng.uniform(0, 1, 2) < np.array([0.5, 0.3])  # ahead, behind
+        gmin = rng.uniform(12.0, 35.0, 2)
+        u = rng.uniform(0, 1, (2, 8))
+        gap = gmin + (90.0 - gmin) * (1.0 - np.sin(np.pi * tau))
+        s = s_route_m + np.array([1.0, -1.0]) * gap
+        ok = present & (s > 0) & (s < self.road.length_m)
+        if not np.any(ok):
+            return MeshBatch.empty()
+        xy, _, tan = self.road.at_arclength(s[ok])
+        far = np.linalg.norm(xy - ego_xy[None, :2], axis=1) > 8.0
+        xy, tan, u = xy[far], tan[far], u[ok][far]
+        ids = (37000 + (k % 1400) * 2 + np.flatnonzero(ok)[far]).astype(np.uint16)
+        return vehicles(xy, self.road.ground_height(xy), np.arctan2(tan[:, 1], tan[:, 0]), u, ids, moving=True,
+                        refl_jit=0.85 + 0.3 * u[:, 7])
 
 
 def vehicles(xy: NDArray[np.float64], z: NDArray[np.float64], yaw: NDArray[np.float64], u: NDArray[np.float64],

@@ -4,7 +4,7 @@ import numpy as np
 
 from sgm_odometry.simulation import builtin_route
 from sgm_odometry.simulation.meshes import GROUND
-from sgm_odometry.simulation.world import World, build_road_network, hash01
+from sgm_odometry.simulation.world import TILE_PERIOD, World, build_road_network, hash01
 
 
 def _world(seed: int = 5) -> World:
@@ -56,8 +56,35 @@ def test_moving_objects_move_and_use_moving_ids() -> None:
         if a.n_triangles and a.n_triangles == b.n_triangles:
             found = True
             assert set(np.unique(a.semantic).tolist()) <= set(range(252, 260))
-            assert np.all(a.instance >= 40000)
+            assert np.all(a.instance > TILE_PERIOD**2 * 256)  # above every static id
             moved = np.linalg.norm(a.vertices - b.vertices, axis=1)
             assert moved.max() > 0.3  # 0.5 s at >= 0.8 m/s
             break
     assert found, "no moving objects anywhere along the demo route"
+
+
+def test_density_varies_and_open_land_has_few_objects() -> None:
+    w = _world(seed=0)
+    road = w.road
+    assert road.open_land.any() and (road.urbanity > 0.62).any()  # the demo route crosses fields and town
+
+    def objects_near(i: int) -> int:
+        ix, iy = w.tile_index(road.xy[i])
+        return w.tile(ix, iy).n_objects
+
+    open_i = np.flatnonzero(road.open_land)
+    urban_i = np.flatnonzero(road.urbanity > 0.62)
+    # tiles whose whole street stretch is open land vs urban
+    n_open = np.median([objects_near(i) for i in open_i[len(open_i) // 2:: max(len(open_i) // 8, 1)][:4]])
+    n_urban = np.median([objects_near(i) for i in urban_i[:: max(len(urban_i) // 4, 1)][:4]])
+    assert n_open * 3 < n_urban
+
+
+def test_stuff_instance_ids_can_be_switched_off() -> None:
+    road = build_road_network(builtin_route("demo").T_world_lidar, 5)
+    w = World(road, 5, stuff_instance_ids=False)
+    m = w.tile(2, 0).mesh
+    stuff = np.isin(m.semantic, [50, 51, 70, 71, 80, 81])
+    things = np.isin(m.semantic, [10, 11, 18, 20, 30])
+    assert stuff.any() and np.all(m.instance[stuff] == 0)
+    assert not things.any() or np.all(m.instance[things] > 0)
