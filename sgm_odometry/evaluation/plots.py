@@ -72,7 +72,11 @@ def plot_error_vs_length(methods: list[MethodEvaluation], path: Path) -> Path:
         a.set_xlabel("segment length [m]")
         a.set_ylim(bottom=0)
         a.grid(alpha=0.3)
-        a.legend(fontsize=8)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=8)
+        else:  # no method has a devkit figure (every run shorter than 100 m)
+            a.text(0.5, 0.5, "trajectory shorter than 100 m:\nno devkit segments", ha="center", va="center",
+                   transform=a.transAxes)
     return _save(fig, path)
 
 
