@@ -248,12 +248,12 @@ training:
   - 0.2
   - 0.2
   min_gt_matches: 3
-  epochs: 20
-  pairs_per_epoch: 1024
+  epochs: 100
+  pairs_per_epoch: 512
   val_pairs: 192
-  batch_size: 32
+  batch_size: 16
   learning_rate: 0.001
-  lr_decay_per_epoch: 0.95
+  lr_decay_per_epoch: 0.97
   weight_decay: 0.0
   grad_clip_norm: 1.0
   threads: 2

@@ -327,6 +327,15 @@ def sample_epoch_pairs(sampler: PairSampler, sequences: Sequence[CachedSequence]
     raise DataError(f"could not draw {n} pairs with >= {need} GT correspondences; lower training.min_gt_matches")
 
 
+def size_buckets(pairs: Sequence[TrainingPair], batch_size: int, rng: np.random.Generator) -> list[list[TrainingPair]]:
+    """Batches of pairs of similar size (sorted by the larger instance count, cut into ``batch_size`` chunks,
+    chunk order shuffled): padding to the largest scene of a batch wastes less compute."""
+    size = np.array([max(len(p.x), len(p.y)) for p in pairs])
+    order = np.argsort(size + rng.uniform(0.0, 0.5, size.size), kind="stable")  # random among equal sizes
+    chunks = [order[s : s + batch_size] for s in range(0, order.size, batch_size)]
+    return [[pairs[int(i)] for i in chunks[int(c)]] for c in rng.permutation(len(chunks))]
+
+
 def train_matcher(
     config: Config,
     train_sequences: Sequence[CachedSequence],
@@ -419,11 +428,11 @@ def train_matcher(
             pairs = sample_epoch_pairs(sampler, train_sequences, erng, tc.pairs_per_epoch, aug, config)
             model.train()
             losses = []
-            steps = range(0, len(pairs), tc.batch_size)
-            bar = tqdm(steps, desc=f"epoch {epoch + 1}/{epochs}", unit="batch", leave=False,
+            batches = size_buckets(pairs, tc.batch_size, erng)
+            bar = tqdm(batches, desc=f"epoch {epoch + 1}/{epochs}", unit="batch", leave=False,
                        disable=progress is False if progress is not None else None)
-            for s in bar:
-                bx, by, tg = _batch(pairs[s : s + tc.batch_size], dev)
+            for chunk in bar:
+                bx, by, tg = _batch(chunk, dev)
                 loss = matching_loss(model(bx, by), tg)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
