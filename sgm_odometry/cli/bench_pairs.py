@@ -126,6 +126,10 @@ def _run(args: argparse.Namespace, threads: int) -> int:
     if poses is None:
         raise DataError(f"{args.data}: no GT poses for sequence {args.sequence} (poses/{args.sequence}.txt); the benchmark needs them")
     check_pairs_present(pairs, ds.frame_indices.tolist(), int(poses.shape[0]), str(args.pairs))
+    unlabelled = sorted({int(f) for f in np.unique(pairs) if not (ds.labels_dir / f"{int(f):06d}.label").is_file()})
+    if unlabelled:
+        raise DataError(f"{ds.labels_dir}: no label file for frame {unlabelled[0]:06d} ({len(unlabelled)} frames of the pairs "
+                        "lack labels); instances need per-point labels (ground truth or a segmenter's, data.labels_dir)")
     if args.refine_gt_min_gap < 0:
         raise SgmError("--refine-gt-min-gap must be >= 0")
 
@@ -185,6 +189,18 @@ def _run(args: argparse.Namespace, threads: int) -> int:
     print("RTE/RRE: means over successful pairs (RR: RRE(Euler sum) < 5 deg and RTE < 2 m); acc: own verdict without GT; "
           "acc&fail: accepted but failed")
     _print_table(summary)
+    refined = [p for p in summary["pairs"] if p.get("gt_refined")]
+    if refined:
+        d_cm = [p["gt_refine_delta_cm"] for p in refined]
+        raw = [p for p in refined if p.get("rte_cm_raw_gt") is not None]
+        line = f"GT refinement moved GT by {np.mean(d_cm):.1f} cm mean ({np.max(d_cm):.1f} max)"
+        if raw:
+            line += (f"; against the raw GT the instance method's RTE is {np.mean([p['rte_cm_raw_gt'] for p in raw]):.1f} cm, "
+                     f"RRE {np.mean([p['rre_deg_raw_gt'] for p in raw]):.3f} deg (mean over {len(raw)} refined pairs)")
+        print(line)
+    notes = [p for p in summary["pairs"] if p.get("gt_refine_note")]
+    if notes:
+        print(f"GT refinement discarded on {len(notes)} pairs (raw GT used), e.g. {notes[0]['i']} {notes[0]['j']}: {notes[0]['gt_refine_note']}")
     print(f"IP {_fmt(summary['ip_pct'], '.1f')} % / IR {_fmt(summary['ir_pct'], '.1f')} % (beta {cfg.semantics.gt_match_radius_m} m) over "
           f"{_fmt(summary['matches_per_pair_mean'], '.1f')} correspondences and "
           f"{_fmt(summary['gt_correspondences_per_pair_mean'], '.1f')} GT correspondences per pair; "

@@ -247,3 +247,15 @@ def test_cli_json_and_table(seq_root, tmp_path, capsys):
     d = json.loads(out_json.read_text())
     assert d["matcher"] == "descriptor" and d["rr_pct"] == pytest.approx(100.0)
     assert d["pairs"][0]["success"] and d["baselines"] == {}
+
+
+def test_cli_frame_without_labels_is_a_clear_error(seq_root, tmp_path, capsys):
+    lab = seq_root / "sequences" / "00" / "labels" / "000002.label"
+    keep = lab.read_bytes()
+    lab.unlink()
+    try:
+        assert _run(seq_root, "0 1\n1 2\n", tmp_path) == 2
+    finally:
+        lab.write_bytes(keep)
+    err = capsys.readouterr().err.strip()
+    assert "no label file for frame 000002" in err and "\n" not in err
