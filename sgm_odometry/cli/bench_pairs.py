@@ -2,7 +2,7 @@
 only and after ICP, side by side with plain point-to-plane ICP from identity and two-frame KISS-ICP::
 
     sgm-odometry bench pairs --data ROOT --sequence XX --pairs FILE [--config FILE] [--json PATH]
-        [--matcher auto|deepsgm|descriptor] [--weights FILE] [--refine-gt auto|always|never]
+        [--matcher auto|deepsgm|descriptor|both] [--weights FILE] [--refine-gt auto|always|never]
         [--refine-gt-min-gap N] [--yaw-source-deg DEG] [--no-baselines] [--threads N]
 
 FILE holds one ``i j`` per line (``#`` comments allowed): frame j (source) is registered to frame i
@@ -32,9 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_option(p)
     add_json_option(p)
     p.add_argument(
-        "--matcher", choices=("auto", "deepsgm", "descriptor"), default="auto",
+        "--matcher", choices=("auto", "deepsgm", "descriptor", "both"), default="auto",
         help="instance correspondences: DeepSGM matches (needs weights), the weight-free loop-closure "
-             "descriptors, or auto (DeepSGM when a weights file exists, else descriptors; default)",
+             "descriptors, both (their union), or auto (DeepSGM when a weights file exists, else descriptors; default)",
     )
     p.add_argument("--weights", type=Path, default=None, metavar="FILE",
                    help="DeepSGM weights file (overrides matching.weights_path / the shipped weights)")
@@ -103,6 +103,7 @@ def _run(args: argparse.Namespace, threads: int) -> int:
         BenchOptions,
         DescriptorCorrespondences,
         MatcherCorrespondences,
+        UnionCorrespondences,
         check_pairs_present,
         parse_pairs,
         run_pair_bench,
@@ -134,23 +135,25 @@ def _run(args: argparse.Namespace, threads: int) -> int:
         raise SgmError("--refine-gt-min-gap must be >= 0")
 
     weights_note = None
-    if args.matcher in ("auto", "deepsgm"):
+    if args.matcher in ("auto", "deepsgm", "both"):
         from sgm_odometry.matching import make_matcher
         from sgm_odometry.matching.matcher import resolve_weights_path
 
         matcher = make_matcher(cfg)
         wpath = resolve_weights_path(cfg)
-        if matcher is None and args.matcher == "deepsgm":
+        if matcher is None and args.matcher in ("deepsgm", "both"):
             raise ModelError(f"{wpath}: no DeepSGM weights; pass --weights FILE, set matching.weights_path, "
                              "or use --matcher descriptor")
     else:
         matcher, wpath = None, None
     if matcher is not None:
-        source: Any = MatcherCorrespondences(matcher)
+        source: Any = UnionCorrespondences(matcher, cfg) if args.matcher == "both" else MatcherCorrespondences(matcher)
         meta = matcher.metadata or {}
         weights_note = {"path": str(wpath), "ablation": meta.get("ablation"), "architecture_hash": meta.get("architecture_hash"),
                         "extra": meta.get("extra", {})}
         corr_line = f"DeepSGM matches (weights {wpath}, {meta.get('ablation')})"
+        if args.matcher == "both":
+            corr_line += " united with the weight-free descriptor proposals"
     else:
         source = DescriptorCorrespondences(cfg)
         why = f"no DeepSGM weights at {wpath}" if wpath is not None else "--matcher descriptor"

@@ -255,6 +255,23 @@ class MatcherCorrespondences:
         return res.matches
 
 
+class UnionCorrespondences:
+    """Union of DeepSGM matches and descriptor proposals (RANSAC picks the consistent subset), as the loop
+    closer's ``correspondences: both``."""
+
+    name = "deepsgm+descriptor"
+
+    def __init__(self, matcher: Any, config: Config) -> None:
+        self.matcher = MatcherCorrespondences(matcher)
+        self.descriptor = DescriptorCorrespondences(config)
+
+    def __call__(self, source: FrameData, target: FrameData) -> Matches:
+        from sgm_odometry.loop_closure.closer import merge_matches
+
+        return merge_matches(self.matcher(source, target), self.descriptor(source, target),
+                             len(source.instances), len(target.instances))
+
+
 # ------------------------------------------------------------------------------------------------ one pair
 
 
@@ -629,7 +646,7 @@ def run_pair_bench(
         and ``options``.
     """
     P = np.asarray(poses_lidar, dtype=np.float64)
-    need_desc = isinstance(correspondences, DescriptorCorrespondences)
+    need_desc = isinstance(correspondences, DescriptorCorrespondences | UnionCorrespondences)
     cache = FrameCache(load_scan, config, cache_size, with_descriptor=need_desc)
     results = []
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
@@ -678,6 +695,7 @@ __all__ = [
     "FrameCache",
     "FrameData",
     "MatcherCorrespondences",
+    "UnionCorrespondences",
     "bench_pair",
     "check_pairs_present",
     "parse_pairs",

@@ -259,3 +259,25 @@ def test_cli_frame_without_labels_is_a_clear_error(seq_root, tmp_path, capsys):
         lab.write_bytes(keep)
     err = capsys.readouterr().err.strip()
     assert "no label file for frame 000002" in err and "\n" not in err
+
+
+def test_union_source_keeps_matcher_and_descriptor_pairs(frames_a):
+    """``both``: the union of a matcher's matches (a stand-in here) and the descriptor proposals."""
+    from types import SimpleNamespace
+
+    from sgm_odometry.evaluation.pair_bench import MatcherCorrespondences, UnionCorrespondences
+    from sgm_odometry.types import Matches
+
+    src, tgt = frames_a[1], frames_a[0]
+    fake = Matches(np.array([[0, 0], [1, 2]]), np.array([0.9, 0.8]), np.zeros(0, np.int64), np.zeros(0, np.int64))
+
+    class FakeMatcher:
+        def match_detailed(self, ix, gx, iy, gy):
+            assert (ix, iy) == (src.instances, tgt.instances)  # X = source (frame j), Y = target (frame i)
+            return SimpleNamespace(matches=fake, status="ok")
+
+    desc = DescriptorCorrespondences(CFG)(src, tgt)
+    both = UnionCorrespondences(FakeMatcher(), CFG)(src, tgt)
+    got = {tuple(p) for p in both.pairs.tolist()}
+    assert got == {tuple(p) for p in desc.pairs.tolist()} | {(0, 0), (1, 2)}
+    assert MatcherCorrespondences(FakeMatcher())(src, tgt) is fake
