@@ -462,12 +462,13 @@ def train_matcher(
                 save_weights(model, weights_path, names, extra=meta)
             save_checkpoint(ckpt_path, model, opt, sched, epoch + 1, history, best, names, rng, train_seconds)
             write_history(out, history)
+            plot_curves(history, out / "curves.png")
             log.info("epoch %d: train loss %.3f, val loss %.3f, IP %.1f%%, IR %.1f%%, registered %.1f%% (%.0f s)",
                      epoch + 1, rec["train_loss"], metrics["val_loss"], metrics["val_ip_pct"], metrics["val_ir_pct"],
                      metrics["val_registered_pct"], last_epoch_s)
             if on_epoch is not None:
                 on_epoch(rec)
-        curves = plot_curves(history, out / "curves.png") if history else None
+        curves = out / "curves.png" if history else None
         return TrainResult(
             epochs_done=len(history), best_epoch=int(best["epoch"]), best=dict(best["metrics"]), history=history,
             weights_path=weights_path if weights_path.is_file() else None, checkpoint_path=ckpt_path,
