@@ -57,8 +57,8 @@ def _fmt(v: Any, spec: str) -> str:
 def _print_table(summary: dict[str, Any]) -> None:
     from sgm_odometry.evaluation.pair_bench import table_rows
 
-    cols = ("method", "RR %", "RTE cm", "RRE deg", "RRE geo", "acc %", "acc&fail", "ms/pair", "IP %", "IR %")
-    widths = (26, 7, 8, 8, 8, 7, 9, 8, 7, 7)
+    cols = ("method", "RR %", "RTE cm", "RRE deg", "RRE geo", "RTE all", "RRE all", "acc %", "acc&fail", "ms/pair", "IP %", "IR %")
+    widths = (26, 7, 8, 8, 8, 9, 8, 7, 9, 8, 7, 7)
     print("".join(c.ljust(w) if k == 0 else c.rjust(w) for k, (c, w) in enumerate(zip(cols, widths))))
     for k, (label, s) in enumerate(table_rows(summary)):
         vals = [
@@ -67,6 +67,8 @@ def _print_table(summary: dict[str, Any]) -> None:
             _fmt(s["rte_cm_mean"], ".2f"),
             _fmt(s["rre_deg_mean"], ".3f"),
             _fmt(s["rre_geodesic_deg_mean"], ".3f"),
+            _fmt(s["rte_cm_mean_all"], ".1f"),
+            _fmt(s["rre_deg_mean_all"], ".2f"),
             _fmt(s["accepted_pct"], ".1f"),
             str(s["accepted_but_failed"]),
             _fmt(s["ms_per_pair_median"], ".1f"),
@@ -189,8 +191,8 @@ def _run(args: argparse.Namespace, threads: int) -> int:
     dist = [p["gt_distance_m"] for p in summary["pairs"]]
     print(f"pairs: GT distance {np.min(dist):.2f}..{np.max(dist):.2f} m (mean {np.mean(dist):.2f}), frame gap "
           f"{min(gaps)}..{max(gaps)}; GT refined by ICP from GT on {summary['n_gt_refined']} pairs (--refine-gt {args.refine_gt})")
-    print("RTE/RRE: means over successful pairs (RR: RRE(Euler sum) < 5 deg and RTE < 2 m); acc: own verdict without GT; "
-          "acc&fail: accepted but failed")
+    print("RTE/RRE (Euler sum), RRE geo (geodesic): means over successful pairs (RR: RRE < 5 deg and RTE < 2 m); "
+          "RTE/RRE all: over every pair with an estimate; acc: own verdict without GT; acc&fail: accepted but failed")
     _print_table(summary)
     refined = [p for p in summary["pairs"] if p.get("gt_refined")]
     if refined:
