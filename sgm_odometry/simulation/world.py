@@ -175,7 +175,7 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
     open_land = (urb <= 0.33) & (value_noise(xy, 240.0, seed, 6) > 0.75)
     wobble = value_noise(xy, 90.0, seed, 2)
     road_half = np.where(urb > 0.62, 3.7, np.where(urb > 0.33, 3.3, 3.0)) + 0.6 * wobble
-    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.35, 0.55)
+    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.33, 0.5)
     parking = np.where(parking_on & (urb > 0.33), 2.1, 0.0)
     sidewalk = np.where(urb > 0.62, 3.6, np.where(urb > 0.33, 2.6, 0.0)) + 0.8 * wobble * (urb > 0.33)
     return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, open_land, cKDTree(xy))
@@ -205,10 +205,11 @@ class Layer:
 
 
 LAYERS: tuple[Layer, ...] = (
-    Layer("parked", 10, 2.5, 5.6, "road", (0.0, 2.5), (0.0, 0.4, 0.5), snap_m=1.05),
+    Layer("parked", 10, 1.5, 5.5, "road", (0.0, 2.5), (0.0, 0.9, 0.9), snap_m=1.05),
+    Layer("driveway_car", 30, 5.0, 9.0, "side", (0.5, 6.0), (0.3, 0.35, 0.2), snap_m=3.2),
     Layer("building_urban", 11, 6.0, 7.0, "side", (0.0, 6.0), (0.0, 0.0, 1.0), snap_m=0.4),
     Layer("block", 26, 12.0, 13.0, "side", (16.0, 140.0), (0.0, 0.6, 0.9)),
-    Layer("house", 12, 8.0, 12.0, "side", (2.0, 10.0), (0.0, 0.9, 0.0), snap_m=2.5),
+    Layer("house", 12, 8.0, 12.0, "side", (2.0, 10.0), (0.3, 0.95, 0.0), snap_m=2.5),
     Layer("farm", 13, 25.0, 60.0, "side", (12.0, 45.0), (0.12, 0.0, 0.0)),
     Layer("fence", 14, 6.0, 9.0, "side", (0.0, 3.0), (0.25, 0.55, 0.05), snap_m=0.5),
     Layer("hedge", 15, 4.0, 5.0, "side", (0.3, 3.5), (0.5, 0.9, 0.45), snap_m=1.0),
@@ -218,9 +219,9 @@ LAYERS: tuple[Layer, ...] = (
     Layer("wood", 18, 4.5, 4.2, "side", (3.0, 120.0), (0.8, 0.55, 0.0)),
     Layer("far_trees", 28, 3.5, 3.0, "side", (50.0, 64.0), (0.95, 0.0, 0.0)),
     Layer("bush", 19, 4.0, 3.5, "side", (0.5, 12.0), (0.45, 0.35, 0.0)),
-    Layer("pole", 20, 5.0, 16.0, "park", (0.0, 3.0), (0.0, 0.8, 0.9), snap_m=0.45),
-    Layer("utility_pole", 21, 8.0, 30.0, "road", (0.0, 4.0), (0.6, 0.0, 0.0), snap_m=2.0),
-    Layer("sign", 22, 6.0, 20.0, "park", (0.0, 3.0), (0.4, 0.55, 0.65), snap_m=0.35),
+    Layer("pole", 20, 5.0, 11.0, "park", (0.0, 3.0), (0.0, 0.85, 0.9), snap_m=0.45),
+    Layer("utility_pole", 21, 8.0, 22.0, "road", (0.0, 4.0), (0.6, 0.0, 0.0), snap_m=2.0),
+    Layer("sign", 22, 6.0, 15.0, "park", (0.0, 3.0), (0.4, 0.55, 0.65), snap_m=0.35),
     Layer("person", 23, 4.0, 2.0, "park", (0.5, 3.5), (0.0, 0.03, 0.12)),
     Layer("bicycle", 24, 4.0, 2.0, "park", (0.4, 1.6), (0.0, 0.02, 0.08)),
     Layer("object", 25, 4.0, 4.0, "park", (0.3, 3.0), (0.02, 0.06, 0.12)),
@@ -245,6 +246,7 @@ class Placement:
     zone: NDArray[np.int64]
     rnd: NDArray[np.float64]  # (M, 8) per-object uniform numbers for sizes etc.
     side_edge: NDArray[np.float64]  # (M,) sidewalk outer-edge distance of the nearest sample
+    gap_m: NDArray[np.float64] | None = None  # (M,) distance [m] to the nearest other kept object of the layer
 
 
 def place_layer(road: RoadNetwork, layer: Layer, seed: int, x0: float, y0: float, size_m: float) -> Placement:
@@ -280,7 +282,8 @@ def place_layer(road: RoadNetwork, layer: Layer, seed: int, x0: float, y0: float
         xy = road.xy[idx] + normal * (ref + layer.snap_m)[:, None]
     sel = np.flatnonzero(ok)
     if sel.size == 0:
-        return Placement(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 8)), np.zeros(0))
+        return Placement(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 8)), np.zeros(0),
+                         np.zeros(0))
     pts, pr = xy[sel], prio[sel]
     tree = cKDTree(pts)
     pairs = tree.query_pairs(layer.spacing_m, output_type="ndarray")
@@ -290,10 +293,17 @@ def place_layer(road: RoadNetwork, layer: Layer, seed: int, x0: float, y0: float
         win[lose] = False
     inside = (pts[:, 0] >= x0) & (pts[:, 0] < x0 + size_m) & (pts[:, 1] >= y0) & (pts[:, 1] < y0 + size_m)
     keep = sel[win & inside]
+    # distance to the nearest other winner (margin winners included, so tiles agree along their borders)
+    wpts = pts[win]
+    if wpts.shape[0] > 1:
+        gd, _ = cKDTree(wpts).query(pts[win & inside], k=2)
+        gap = gd[:, 1]
+    else:
+        gap = np.full(int((win & inside).sum()), np.inf)
     # a second query at the final position: the nearest sample may differ after snapping
     t = road.tangent[idx[keep]]
     rnd = np.stack([hash01(seed, lid, gx[keep], gy[keep], 10 + j) for j in range(8)], 1)
-    return Placement(xy[keep], np.arctan2(t[:, 1], t[:, 0]), normal[keep], zone[keep], rnd, e_side[keep])
+    return Placement(xy[keep], np.arctan2(t[:, 1], t[:, 0]), normal[keep], zone[keep], rnd, e_side[keep], gap)
 
 
 # --- tiles --------------------------------------------------------------------------------------------
@@ -374,6 +384,21 @@ class World:
         urban_paved = (zone == 2) & (d <= e_side + 3.0)
         code[urban_paved] = _RASTER_CODES[SIDEWALK]
         code[(d <= e_side) & (self.road.sidewalk_m[idx] > 0)] = _RASTER_CODES[SIDEWALK]
+        # driveways (suburban, parking) and crossings (urban, road) break the sidewalks into segments
+        paved = (code == _RASTER_CODES[SIDEWALK]) & (d > e_park)
+        if np.any(paved):
+            k = idx[paved]
+            rel = xy[paved] - self.road.xy[k]
+            t = self.road.tangent[k]
+            s_along = self.road.s_m[k] + rel[:, 0] * t[:, 0] + rel[:, 1] * t[:, 1]
+            side = (t[:, 0] * rel[:, 1] - t[:, 1] * rel[:, 0]) > 0
+            seg_m = np.where(zone[paved] == 2, 26.0, 17.0)
+            seg = np.floor(s_along / seg_m).astype(np.int64)
+            centre = (seg + 0.2 + 0.6 * hash01(self.seed, 31, seg, side)) * seg_m
+            width = np.where(zone[paved] == 2, 5.0, 3.2 + 1.2 * hash01(self.seed, 32, seg, side))
+            cut = np.abs(s_along - centre) < 0.5 * width
+            sub = np.flatnonzero(paved)[cut]
+            code[sub] = np.where(zone[paved][cut] == 2, _RASTER_CODES[ROAD], _RASTER_CODES[PARKING])
         code[d <= e_park] = _RASTER_CODES[PARKING]
         code[d <= e_road] = _RASTER_CODES[ROAD]
         # country lanes have a gravel shoulder (other-ground)
@@ -420,14 +445,22 @@ class World:
         z_t = self._terrain_height(p.xy)
         refl_jit = 0.85 + 0.3 * u[:, 7]
         if name == "parked":
+            u = np.c_[u[:, :4], 0.985 * u[:, 4], u[:, 5:]]  # fewer vans and trucks parked on streets
             return vehicles(p.xy, z, p.yaw + np.where(u[:, 6] < 0.5, 0.0, np.pi), u, ids, moving=False, refl_jit=refl_jit)
+        if name == "driveway_car":  # parked on driveways / forecourts beyond the sidewalk, nose to the street
+            u = np.c_[u[:, :4], 0.9 * u[:, 4], u[:, 5:]]  # cars only (u[:, 4] < 0.95)
+            return vehicles(p.xy, z_t, p.yaw + np.where(u[:, 6] < 0.5, 0.5, -0.5) * np.pi, u, ids, moving=False,
+                            refl_jit=refl_jit)
         if name in ("building_urban", "block", "house", "farm"):
             if name in ("building_urban", "block"):
                 along, depth, h = 10 + 18 * u[:, 0], 10 + 10 * u[:, 1], 7 + 17 * u[:, 2] ** 1.5
             elif name == "house":
-                along, depth, h = 8 + 7 * u[:, 0], 7 + 6 * u[:, 1], 3.5 + 4.5 * u[:, 2]
+                along, depth, h = 8 + 7 * u[:, 0], 7 + 6 * u[:, 1], 5.0 + 5.0 * u[:, 2]
             else:
                 along, depth, h = 10 + 20 * u[:, 0], 8 + 12 * u[:, 1], 4 + 5 * u[:, 2]
+            if name in ("building_urban", "house") and p.gap_m is not None:
+                # keep a passage (>= 3 m) to the neighbours so that buildings stay separate instances
+                along = np.clip(np.minimum(along, p.gap_m - 3.0), 5.0, None)
             setback = np.where(name == "house", 3.0, 1.2) * u[:, 5]
             centre = p.xy + p.normal * (depth / 2 + setback)[:, None]
             ok = self._clear_of_streets(centre, p.yaw, along, depth)
@@ -468,7 +501,7 @@ class World:
             return ellipsoids(centre, np.c_[r, r * (0.7 + 0.5 * u[:, 1]), 0.8 * r], 2 * np.pi * u[:, 2], VEGETATION,
                               self._sid(ids), REFLECTIVITY[VEGETATION] * refl_jit, rng, roughness=0.25)
         if name in ("pole", "utility_pole"):
-            r = (0.12 + 0.1 * u[:, 0]) if name == "pole" else (0.15 + 0.07 * u[:, 0])
+            r = (0.08 + 0.08 * u[:, 0]) if name == "pole" else (0.15 + 0.07 * u[:, 0])
             h = (5.0 + 4.0 * u[:, 1]) if name == "pole" else (7.0 + 3.0 * u[:, 1])
             return cylinders(np.c_[p.xy, z_t - 0.1], r, h, POLE, self._sid(ids), REFLECTIVITY[POLE] * refl_jit)
         if name == "sign":
@@ -519,7 +552,7 @@ class World:
         s0 = slot * self._SLOT_M
         _, idx = self.road.query(self.road.at_arclength(np.array([s0 + 30.0]))[0])
         zone = int(_zone(self.road.urbanity[idx])[0])
-        n_veh = rng.poisson((0.25, 0.5, 0.8)[zone])
+        n_veh = rng.poisson((0.12, 0.2, 0.3)[zone])
         n_ped = rng.poisson((0.0, 0.3, 1.2)[zone])
         n = n_veh + n_ped
         kind = np.r_[np.zeros(n_veh), np.ones(n_ped)]  # 0 vehicle, 1 pedestrian
@@ -571,10 +604,11 @@ class World:
         yaw = np.arctan2(tan[:, 1], tan[:, 0]) + np.where(forward, 0.0, np.pi)
         far = np.linalg.norm(pos - ego_xy[None, :2], axis=1) > 5.0
         veh = far & (M["kind"] == 0)
+        u_veh = np.c_[M["u"][:, :4], 0.985 * M["u"][:, 4], M["u"][:, 5:]]  # buses and vans in the next lane: rare
         ped = far & (M["kind"] == 1)
         z_pos = self.road.ground_height(pos)
         parts = [
-            vehicles(pos[veh], z_pos[veh], yaw[veh], M["u"][veh], M["id"][veh].astype(np.uint16), moving=True,
+            vehicles(pos[veh], z_pos[veh], yaw[veh], u_veh[veh], M["id"][veh].astype(np.uint16), moving=True,
                      refl_jit=0.85 + 0.3 * M["u"][veh][:, 7]),
             people(pos[ped], z_pos[ped] + np.where(e_park[ped] > e_road[ped], 0.12, 0.0), M["u"][ped],
                    M["id"][ped].astype(np.uint16), moving=True),
@@ -593,7 +627,7 @@ class World:
         k = int(np.floor(t_s / self._LANE_WINDOW_S))
         tau = (t_s - k * self._LANE_WINDOW_S) / self._LANE_WINDOW_S
         rng = np.random.default_rng([self.seed, 93, k])
-        present = rng.uniform(0, 1, 2) < np.array([0.5, 0.3])  # ahead, behind
+        present = rng.uniform(0, 1, 2) < np.array([0.35, 0.2])  # ahead, behind
         gmin = rng.uniform(12.0, 35.0, 2)
         u = rng.uniform(0, 1, (2, 8))
         gap = gmin + (90.0 - gmin) * (1.0 - np.sin(np.pi * tau))
