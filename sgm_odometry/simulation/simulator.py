@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from sgm_odometry.simulation.meshes import GROUND, MeshBatch
 from sgm_odometry.simulation.routes import FRAME_DT_S, Route
 from sgm_odometry.simulation.sensor import (
+    GLASS_RETURN_PROB,
     HDL64E,
     detection_mask,
     intensity_from_reflectivity,
@@ -249,8 +250,13 @@ class LidarSimulator:
             mp = mov_prim[order]
             sem_v[pos_mov], inst_v[pos_mov], refl_v[pos_mov] = moving.semantic[mp], moving.instance[mp], moving.reflectivity[mp]
         t = t_hit[idx]
+        nv = normals[idx]
+        t, sem_v, inst_v, refl_v, nv = self._through_glass(scene, rays, idx, t, sem_v, inst_v, refl_v, nv, rng)
+        ok = np.isfinite(t)
+        if not np.all(ok):
+            idx, t, sem_v, inst_v, refl_v, nv = (a[ok] for a in (idx, t, sem_v, inst_v, refl_v, nv))
         d_loc = dirs[idx]
-        nv, dv = normals[idx], dw[idx]
+        dv = dw[idx]
         cos_inc = np.abs(nv[:, 0] * dv[:, 0] + nv[:, 1] * dv[:, 1] + nv[:, 2] * dv[:, 2])
         g = sem_v == GROUND
         if np.any(g):
@@ -270,6 +276,46 @@ class LidarSimulator:
         points[:, :3] = xyz
         points[:, 3] = inten
         return SimFrame(i, points, sem_v, inst_v, ring[idx], T.copy())
+
+
+    def _through_glass(self, scene: "_Scene", rays: NDArray[np.float32], idx: NDArray[np.int64], t: NDArray[np.float32],
+                       sem: NDArray[np.uint16], inst: NDArray[np.uint16], refl: NDArray[np.float32],
+                       nrm: NDArray[np.float32], rng: np.random.Generator, max_passes: int = 2):  # type: ignore[no-untyped-def]
+        """Car windows (negative reflectivity): GLASS_RETURN_PROB of the hits return from the glass, the other
+        rays pass through (both windows at most ``max_passes`` times) and hit what lies behind in the static
+        scene, as real LiDAR rays do. Per-hit arrays (K,) / normals (K,3) for the rays ``idx`` (world rays
+        (R,6)); returns them updated, with t = inf where a ray passed through into the open (no return) and
+        the reflectivity of glass hits that return made positive (their detection draw is done here).
+        """
+        import open3d as o3d
+
+        glass = refl < 0
+        if not np.any(glass):
+            return t, sem, inst, refl, nrm
+        t, sem, inst, refl, nrm = t.copy(), sem.copy(), inst.copy(), refl.copy(), nrm.copy()
+        k = np.flatnonzero(glass)
+        for p in range(max_passes + 1):
+            through = rng.random(k.size, dtype=np.float32) >= GLASS_RETURN_PROB
+            refl[k[~through]] = -refl[k[~through]]  # these return from the glass
+            k = k[through]
+            if k.size == 0:
+                break
+            if p == max_passes:
+                t[k] = np.inf
+                break
+            r2 = rays[idx[k]].copy()
+            r2[:, :3] += r2[:, 3:] * (t[k] + 0.05)[:, None]
+            h2 = scene.scene.cast_rays(o3d.core.Tensor(r2), nthreads=self.settings.ray_threads)
+            t2 = h2["t_hit"].numpy()
+            hit = np.isfinite(t2)
+            t[k[~hit]] = np.inf
+            kh = k[hit]
+            ph = h2["primitive_ids"].numpy()[hit].astype(np.int64)
+            t[kh] = t[kh] + np.float32(0.05) + t2[hit]
+            sem[kh], inst[kh], refl[kh] = scene.semantic[ph], scene.instance[ph], scene.reflectivity[ph]
+            nrm[kh] = h2["primitive_normals"].numpy()[hit]
+            k = kh[refl[kh] < 0]  # the far-side window of the same car
+        return t, sem, inst, refl, nrm
 
 
 _LUT: NDArray[np.float32] | None = None

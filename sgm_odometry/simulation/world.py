@@ -175,7 +175,7 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
     open_land = (urb <= 0.33) & (value_noise(xy, 240.0, seed, 6) > 0.75)
     wobble = value_noise(xy, 90.0, seed, 2)
     road_half = np.where(urb > 0.62, 3.7, np.where(urb > 0.33, 3.3, 3.0)) + 0.6 * wobble
-    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.33, 0.5)
+    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.37, 0.53)
     parking = np.where(parking_on & (urb > 0.33), 2.1, 0.0)
     sidewalk = np.where(urb > 0.62, 3.6, np.where(urb > 0.33, 2.6, 0.0)) + 0.8 * wobble * (urb > 0.33)
     return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, open_land, cKDTree(xy))
@@ -215,8 +215,8 @@ LAYERS: tuple[Layer, ...] = (
     Layer("hedge", 15, 4.0, 5.0, "side", (0.3, 3.5), (0.5, 0.9, 0.45), snap_m=1.0),
     Layer("street_tree", 16, 4.0, 9.0, "park", (0.0, 3.0), (0.0, 0.6, 0.6), snap_m=0.7),
     Layer("treeline", 27, 4.0, 6.5, "side", (1.5, 7.0), (0.75, 0.2, 0.0)),
-    Layer("garden_tree", 17, 5.0, 5.0, "side", (1.0, 60.0), (0.0, 0.5, 0.15)),
-    Layer("wood", 18, 4.5, 4.2, "side", (3.0, 120.0), (0.8, 0.55, 0.0)),
+    Layer("garden_tree", 17, 5.0, 5.0, "side", (1.0, 60.0), (0.0, 0.42, 0.15)),
+    Layer("wood", 18, 4.5, 4.2, "side", (3.0, 120.0), (0.75, 0.45, 0.0)),
     Layer("far_trees", 28, 3.5, 3.0, "side", (50.0, 64.0), (0.95, 0.0, 0.0)),
     Layer("bush", 19, 4.0, 3.5, "side", (0.5, 12.0), (0.45, 0.35, 0.0)),
     Layer("pole", 20, 5.0, 11.0, "park", (0.0, 3.0), (0.0, 0.85, 0.9), snap_m=0.45),
@@ -373,6 +373,8 @@ class World:
         curb = np.where((d > self.road.road_half_m[idx] + self.road.parking_m[idx]) & (self.road.sidewalk_m[idx] > 0), 0.12, 0.0)
         # and rises away from the streets (valleys, embankments): the view is closed like in real scans
         rise = 5.0 * np.clip((d - e_side - 20.0) / 80.0, 0.0, 1.0)
+        # beyond the 50 m label range hills close the horizon (real scans end at ~80 m)
+        rise = rise + 9.0 * np.clip((d - e_side - 45.0) / 30.0, 0.0, 1.0)
         return base + off * hills + rise + curb
 
     def _ground_codes(self, xy: NDArray[np.float64]) -> NDArray[np.uint8]:
