@@ -462,7 +462,7 @@ class World:
                 along, depth, h = 10 + 20 * u[:, 0], 8 + 12 * u[:, 1], 4 + 5 * u[:, 2]
             if name in ("building_urban", "house") and p.gap_m is not None:
                 # keep a passage (>= 3 m) to the neighbours so that buildings stay separate instances
-                along = np.clip(np.minimum(along, p.gap_m - 3.0), 5.0, None)
+                along = np.clip(np.minimum(along, p.gap_m - 3.0), 4.0, None)
             setback = np.where(name == "house", 3.0, 1.2) * u[:, 5]
             centre = p.xy + p.normal * (depth / 2 + setback)[:, None]
             ok = self._clear_of_streets(centre, p.yaw, along, depth)
@@ -471,7 +471,7 @@ class World:
             # some urban buildings get a lower wing set further back (L-shaped blocks)
             wing = ok & (u[:, 3] < 0.35) & (name != "farm")
             if np.any(wing):
-                c2 = centre + p.normal * (0.5 * depth)[:, None] + np.c_[np.cos(p.yaw), np.sin(p.yaw)] * (0.3 * along)[:, None]
+                c2 = centre + p.normal * (0.5 * depth)[:, None] + np.c_[np.cos(p.yaw), np.sin(p.yaw)] * (0.25 * along)[:, None]
                 ok2 = wing & self._clear_of_streets(c2, p.yaw, 0.5 * along, depth)
                 mb = MeshBatch.concat([mb, boxes(np.c_[c2, z_t - 0.3][ok2], np.c_[0.5 * along, depth, 0.6 * h + 0.3][ok2],
                                                  p.yaw[ok2], BUILDING, self._sid(ids)[ok2] if self.stuff_instance_ids else 0,
