@@ -58,9 +58,10 @@ def _print_table(summary: dict[str, Any]) -> None:
     from sgm_odometry.evaluation.pair_bench import table_rows
 
     cols = ("method", "RR %", "RTE cm", "RRE deg", "RRE geo", "RTE all", "RRE all", "acc %", "acc&fail", "ms/pair", "IP %", "IR %")
-    widths = (26, 7, 8, 8, 8, 9, 8, 7, 9, 8, 7, 7)
+    rows = table_rows(summary)
+    widths = (max(26, 2 + max(len(label) for label, _ in rows)), 7, 8, 8, 8, 9, 8, 7, 9, 8, 7, 7)
     print("".join(c.ljust(w) if k == 0 else c.rjust(w) for k, (c, w) in enumerate(zip(cols, widths))))
-    for k, (label, s) in enumerate(table_rows(summary)):
+    for k, (label, s) in enumerate(rows):
         vals = [
             label,
             _fmt(s["rr_pct"], ".1f"),
