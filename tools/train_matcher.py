@@ -77,8 +77,10 @@ z jitter {aug.get('z_jitter_m')} m, instance dropout up to {aug.get('max_dropout
 Seed {ex.get('seed')}; Adam, lr {tr.get('learning_rate')} x {tr.get('lr_decay_per_epoch')} per epoch, batch
 {tr.get('batch_size')} pairs, gradient clip {tr.get('grad_clip_norm')}; {tr.get('threads')} torch threads on CPU.
 Trained {len(hist)} epochs in {_fmt(last.get('cum_train_s', 0) / 60)} min wall time (validation included) on a
-2-core machine shared with other jobs (so fewer than 2 cores on average); best epoch by `{ex.get('select_metric')}`:
-**{ex.get('epoch')}**.
+2-core machine shared with other jobs (so fewer than 2 cores on average; epochs took 17-300 s with the load);
+best epoch by `{ex.get('select_metric')}`: **{ex.get('epoch')}**, reached after {_fmt(ex.get('train_seconds', 0) / 60)} min.
+The training is deterministic per seed given the epoch count (pairs of epoch e come from `default_rng([seed, e])`);
+where the time budget ends it depends on the machine.
 
 ## Validation (epoch {ex.get('epoch')}, {_fmt(v.get('val_pairs'), 0)} fixed pairs of 06-07, each side rotated by a random yaw in +-180 deg)
 
@@ -107,7 +109,9 @@ pairs: the pair benchmark (`sgm-odometry bench pairs`) measures the test sequenc
 {command}
 ```
 
-(`tools/train_matcher.py train` runs exactly this; the instance cache, ~80 KB per frame, goes to
+Independent of the machine's speed (same epochs, no time budget):
+`sgm-odometry train --simulate --out DIR --seed {ex.get('seed')} --epochs {len(hist)} --max-minutes 0`.
+(`tools/train_matcher.py train` runs the command above; the instance cache, ~80 KB per frame, goes to
 `~/.cache/sgm-odometry/instances`; the curves are in the run folder as `curves.png`.) Machine of this run:
 {platform.machine()}, Python {platform.python_version()}.
 """
