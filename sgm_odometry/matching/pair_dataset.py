@@ -6,8 +6,8 @@ small ``.npz`` per frame (the :class:`Instances` fields plus ``T_world_lidar``; 
 
     <cache_root>/<key>/<sequence>/<frame:06d>.npz
 
-where ``key`` fingerprints the source (pose file / dataset root, simulation seed and settings) and the
-semantics config, so a changed config never reuses stale instances. Existing files are reused (resumable);
+where ``key`` fingerprints the source (pose file / dataset root, simulation seed, settings and simulator source
+code) and the semantics config, so a changed config or simulator never reuses stale instances. Existing files are reused (resumable);
 files are written atomically.
 
 Pairs (:func:`sample_pairs`) are drawn among the cached frames of a sequence by the distance between their

@@ -91,6 +91,16 @@ def _file_sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
 
+def simulator_code_hash() -> str:
+    """Hash of the simulator's source files: cached simulated instances are regenerated when it changes."""
+    import sgm_odometry.simulation as sim
+
+    h = hashlib.sha256()
+    for f in sorted(Path(sim.__file__).parent.glob("*.py")):
+        h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
 def open_source(spec: DataSpec, sequence: str, config: Config, seed: int) -> tuple[Any, dict[str, Any]]:
     """(dataset, source description for the cache key) of one sequence. Raises DataError."""
     if spec.kind == "simulate":
@@ -104,7 +114,7 @@ def open_source(spec: DataSpec, sequence: str, config: Config, seed: int) -> tup
         sseed = simulation_seed(seed, sequence)
         ds = SyntheticDataset(poses_file=pf, seed=sseed, sequence=sequence, config=config.simulation)
         desc = {"kind": "simulate", "poses_sha": _file_sha(pf), "seed": sseed,
-                "simulation": config.simulation.model_dump(mode="json")}
+                "simulation": config.simulation.model_dump(mode="json"), "simulator_code": simulator_code_hash()}
         return ds, desc
     if spec.kind == "kitti":
         from sgm_odometry.datasets.kitti import KittiDataset
