@@ -77,6 +77,7 @@ matching:
   match_threshold: 0.7
   min_instances: 3
   weights_path: null
+  inference_threads: 1
 registration:
   coarse:
     ransac_hypotheses: 1000

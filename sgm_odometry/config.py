@@ -250,6 +250,10 @@ class MatchingConfig(_Strict):
     weights_path: str | None = Field(
         None, description="DeepSGM weights file (.pt); null: the weights shipped in sgm_odometry/matching/weights/deepsgm.pt"
     )
+    inference_threads: int = Field(
+        1, ge=0, description="torch threads while matching (0: leave torch's setting); 1 avoids OpenMP spin-waits "
+        "stealing the cores KISS-ICP's ICP runs on (match time spikes of 0.5 s seen with 2)"
+    )
 
     @field_validator("gcn_dims", "shape_mlp_dims", "tnet_dims")
     @classmethod

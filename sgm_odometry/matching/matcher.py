@@ -231,12 +231,16 @@ class DeepSGMMatcher:
         bx = collate_instances([inst_x], [graph_x], device=self.device)
         by = collate_instances([inst_y], [graph_y], device=self.device)
         was_training = self.model.training
+        threads_before = torch.get_num_threads()
+        if self.cfg.inference_threads:
+            torch.set_num_threads(self.cfg.inference_threads)
         self.model.eval()
         try:
             with torch.inference_mode():
                 log_p = self.model(bx, by, fast_sinkhorn=True)[0]
         finally:
             self.model.train(was_training)
+            torch.set_num_threads(threads_before)
         prob = torch.exp(log_p).double().cpu().numpy()
         matches = hard_matches(prob, self.cfg.match_threshold)
         status = "ok" if len(matches) else "no_match_above_threshold"
