@@ -1,7 +1,5 @@
-"""``python -m sgm_odometry`` == ``sgm-odometry``."""
-
-import sys
+"""``python -m sgm_odometry`` == ``sgm-odometry`` (the CLI entry point)."""
 
 from sgm_odometry.cli.app import main
 
-sys.exit(main())
+raise SystemExit(main())

@@ -5,7 +5,7 @@ global similarity and local match score of every pair, verification from scratch
 every ordered pair with the default GeometricVerifier, its error against GT, and the same for 4501 turned
 by 180 deg about z (a synthetic reverse revisit of the real scan). Also plain ICP from identity as a reference.
 
-    python tests/loop_closure/measure_real_pair.py
+    python tools/measure_loop_real_pair.py
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def err(T, T_gt):
 def main() -> None:
     import sys
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from tests.real_data import kitti_tree
 
     tmp = Path(tempfile.mkdtemp())

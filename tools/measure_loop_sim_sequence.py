@@ -6,7 +6,7 @@ default GeometricVerifier per keyframe. Reports accepted loops, false loops (GT 
 (2 m / 5 deg), revisits (runs of frames within 3 m of a frame > 100 frames earlier) closed, timings and
 bytes per keyframe.
 
-    python tests/loop_closure/measure_sim_sequence.py --frames 2000 [--json out.json]
+    python tools/measure_loop_sim_sequence.py --frames 2000 [--json out.json]
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from sgm_odometry.simulation.routes import route_from_pose_file, truncate
 from sgm_odometry.simulation.simulator import LidarSimulator
 from sgm_odometry.types import Scan
 
-REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
+REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real"
 
 
 def revisit_runs(pos: np.ndarray, frames: np.ndarray) -> list[tuple[int, int]]:
