@@ -10,6 +10,8 @@ Failures (fewer than 3 matches, collinear centroids, too few inliers) are report
 
 from __future__ import annotations
 
+import dataclasses
+
 import logging
 from dataclasses import dataclass, field
 from math import comb
@@ -308,15 +310,5 @@ def register_instances(
     )
     if rows.size == pairs.shape[0]:
         return res
-    return CoarseResult(
-        success=res.success,
-        T_target_source=res.T_target_source,
-        inlier_indices=rows[res.inlier_indices].astype(np.int64),
-        n_inliers=res.n_inliers,
-        n_correspondences=res.n_correspondences,
-        inlier_ratio=res.inlier_ratio,
-        rmse_m=res.rmse_m,
-        n_hypotheses=res.n_hypotheses,
-        reason=res.reason,
-        extra=res.extra,
-    )
+    # inlier indices refer to the class-filtered rows: map them back to rows of matches.pairs
+    return dataclasses.replace(res, inlier_indices=rows[res.inlier_indices].astype(np.int64))
