@@ -13,7 +13,9 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from dataclasses import dataclass
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -163,6 +165,7 @@ class DeepSGMMatcher:
         self.weights_path = Path(weights_path) if weights_path is not None else None
         self.model = DeepSGM(self.cfg, len(self.class_names)).to(self.device).eval()
         self.metadata: dict[str, Any] | None = None
+        self._token = object()  # renewed whenever the weights change
 
     @classmethod
     def from_model(cls, model: DeepSGM, config: Config) -> "DeepSGMMatcher":
@@ -171,6 +174,7 @@ class DeepSGMMatcher:
         if model.num_classes != len(out.class_names):
             raise ModelError(f"model has {model.num_classes} classes, config semantics.classes has {len(out.class_names)}")
         out.model = model
+        out._token = object()
         out.metadata = {"source": "in-memory model", "ablation": ablation_name(model.cfg)}
         return out
 
@@ -203,48 +207,119 @@ class DeepSGMMatcher:
             raise ModelError(f"{path}: weights do not fit the model ({str(err).splitlines()[0]}); re-export them") from None
         self.model.eval()
         self.metadata = meta
+        self._token = object()
         self.weights_path = path
         log.info("loaded DeepSGM weights %s (%s, hash %s)", path, meta.get("ablation"), meta.get("architecture_hash"))
         return meta
+
+    @contextmanager
+    def _inference(self) -> Iterator[None]:
+        """Eval mode, no autograd and ``matching.inference_threads`` torch threads, restored afterwards."""
+        was_training = self.model.training
+        threads_before = torch.get_num_threads()
+        if self.cfg.inference_threads and self.cfg.inference_threads != threads_before:
+            torch.set_num_threads(self.cfg.inference_threads)
+        self.model.eval()
+        try:
+            with torch.inference_mode():
+                yield
+        finally:
+            self.model.train(was_training)
+            if torch.get_num_threads() != threads_before:
+                torch.set_num_threads(threads_before)
+
+    def encode_scene(self, instances: Instances, graph: InstanceGraph) -> "SceneEncoding":
+        """Encode one scan's instances once (encoders + self-attention: everything that depends on this scan
+        alone) for :meth:`match_encoded` against any number of other scans.
+
+        A scan with fewer than ``matching.min_instances`` instances or non-finite inputs gives an encoding
+        without features whose ``status`` says why; matching it yields no matches (never an exception).
+
+        Raises:
+            ModelError: no weights available, or instances built for another class list.
+        """
+        if not self.loaded:
+            self.load_weights()
+        m = len(instances)
+        if instances.class_names != self.class_names:
+            raise ModelError(f"instances use classes {list(instances.class_names)}, config semantics.classes is {list(self.class_names)}")
+        if m < self.cfg.min_instances:
+            return SceneEncoding(m, "too_few_instances", {}, None, self._token)
+        if not (np.isfinite(instances.centroids_m).all() and np.isfinite(instances.fps_points_m).all()):
+            return SceneEncoding(m, "non_finite_input", {}, None, self._token)
+        batch = collate_instances([instances], [graph], device=self.device)
+        with self._inference():
+            feats = self.model.encode_scenes(batch)
+        return SceneEncoding(m, "ok", feats, batch.mask, self._token)
+
+    def match_encoded(self, enc_x: "SceneEncoding", enc_y: "SceneEncoding") -> Matches:
+        """Hard matches (X rows, Y columns) between two :meth:`encode_scene` results."""
+        return self.match_encoded_detailed(enc_x, enc_y).matches
+
+    def match_encoded_detailed(self, enc_x: "SceneEncoding", enc_y: "SceneEncoding") -> MatchResult:
+        """Matches, soft assignment and status (see :class:`MatchResult`) between two encoded scans.
+
+        Raises:
+            ModelError: an encoding made by another matcher or before other weights were loaded.
+        """
+        for side, enc in (("X", enc_x), ("Y", enc_y)):
+            if enc.token is not self._token:
+                raise ModelError(f"scene encoding {side} was made by another matcher or other weights; re-encode the scan with this matcher")
+        m, n = enc_x.num_instances, enc_y.num_instances
+        for enc in (enc_x, enc_y):
+            if enc.status == "too_few_instances" or (enc.status == "ok" and min(m, n) < self.cfg.min_instances):
+                return MatchResult(_empty(m, n), np.zeros((m + 1, n + 1)), "too_few_instances")
+        for enc in (enc_x, enc_y):
+            if enc.status != "ok":
+                return MatchResult(_empty(m, n), np.zeros((m + 1, n + 1)), enc.status)
+        assert enc_x.mask is not None and enc_y.mask is not None
+        with self._inference():
+            fx, fy = self.model.cross_features(enc_x.features, enc_x.mask, enc_y.features, enc_y.mask)
+            log_p = self.model.log_assignment(fx, fy, enc_x.mask, enc_y.mask, fast_sinkhorn=True)[0]
+        prob = torch.exp(log_p).double().cpu().numpy()
+        matches = hard_matches(prob, self.cfg.match_threshold)
+        status = "ok" if len(matches) else "no_match_above_threshold"
+        return MatchResult(matches, prob, status)
 
     def match(self, inst_x: Instances, graph_x: InstanceGraph, inst_y: Instances, graph_y: InstanceGraph) -> Matches:
         """Hard matches (X rows, Y columns); empty Matches when either side has too few instances."""
         return self.match_detailed(inst_x, graph_x, inst_y, graph_y).matches
 
     def match_detailed(self, inst_x: Instances, graph_x: InstanceGraph, inst_y: Instances, graph_y: InstanceGraph) -> MatchResult:
-        """Matches plus the soft assignment matrix and a status (see :class:`MatchResult`).
+        """Matches plus the soft assignment matrix and a status (see :class:`MatchResult`); the same as
+        ``match_encoded_detailed(encode_scene(X), encode_scene(Y))``.
 
         Raises:
             ModelError: no weights available, or instances built for another class list.
         """
-        m, n = len(inst_x), len(inst_y)
-        if not self.loaded:
-            self.load_weights()
-        for side, inst in (("X", inst_x), ("Y", inst_y)):
-            if inst.class_names != self.class_names:
-                raise ModelError(f"scan {side} instances use classes {list(inst.class_names)}, config semantics.classes is {list(self.class_names)}")
-        if min(m, n) < self.cfg.min_instances:
-            return MatchResult(_empty(m, n), np.zeros((m + 1, n + 1)), "too_few_instances")
-        if not (np.isfinite(inst_x.centroids_m).all() and np.isfinite(inst_y.centroids_m).all()
-                and np.isfinite(inst_x.fps_points_m).all() and np.isfinite(inst_y.fps_points_m).all()):
-            return MatchResult(_empty(m, n), np.zeros((m + 1, n + 1)), "non_finite_input")
-        bx = collate_instances([inst_x], [graph_x], device=self.device)
-        by = collate_instances([inst_y], [graph_y], device=self.device)
-        was_training = self.model.training
-        threads_before = torch.get_num_threads()
-        if self.cfg.inference_threads:
-            torch.set_num_threads(self.cfg.inference_threads)
-        self.model.eval()
         try:
-            with torch.inference_mode():
-                log_p = self.model(bx, by, fast_sinkhorn=True)[0]
-        finally:
-            self.model.train(was_training)
-            torch.set_num_threads(threads_before)
-        prob = torch.exp(log_p).double().cpu().numpy()
-        matches = hard_matches(prob, self.cfg.match_threshold)
-        status = "ok" if len(matches) else "no_match_above_threshold"
-        return MatchResult(matches, prob, status)
+            enc_x = self.encode_scene(inst_x, graph_x)
+        except ModelError as err:
+            raise ModelError(f"scan X: {err}") from None
+        try:
+            enc_y = self.encode_scene(inst_y, graph_y)
+        except ModelError as err:
+            raise ModelError(f"scan Y: {err}") from None
+        return self.match_encoded_detailed(enc_x, enc_y)
+
+
+@dataclass(frozen=True, eq=False)
+class SceneEncoding:
+    """One scan encoded by :meth:`DeepSGMMatcher.encode_scene` (opaque: pass it to ``match_encoded``).
+
+    Attributes:
+        num_instances: M, the scan's instance count (rows/columns of the assignment it takes part in).
+        status: ``ok``, ``too_few_instances`` or ``non_finite_input`` (then ``features`` is empty).
+        features: {kind: (1, M, d) tensor} after self-attention, on the matcher's device.
+        mask: (1, M) bool tensor (all True), None without features.
+        token: identity of the matcher + weights that made it (encodings of different weights never mix).
+    """
+
+    num_instances: int
+    status: str
+    features: dict[str, torch.Tensor] = field(repr=False)
+    mask: torch.Tensor | None = field(repr=False)
+    token: object = field(repr=False)
 
 
 def make_matcher(config: Config, device: torch.device | str = "cpu") -> DeepSGMMatcher | None:

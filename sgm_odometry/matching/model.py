@@ -452,29 +452,54 @@ class DeepSGM(nn.Module):
             out["shape"] = self.shape_branch(batch.points_m, batch.centroids_m, mask)
         return out
 
-    def features(self, x: InstanceBatch, y: InstanceBatch) -> tuple[Tensor, Tensor]:
-        """Final instance features F_X (B, M, D) and F_Y (B, N, D) after attention, padded rows zero."""
-        bsz, m, n = x.batch_size, x.max_instances, y.max_instances
-        if y.batch_size != bsz:
-            raise ValueError(f"batch sizes differ: {bsz} and {y.batch_size}")
-        both = _stack_sides(x, y)  # rows [0, B) are the X scenes, [B, 2B) the Y scenes
-        enc = self.encode(both)
-        mask = both.mask
+    def encode_scenes(self, batch: InstanceBatch) -> dict[str, Tensor]:
+        """Per-kind features after self-attention, {kind: (B, L, d)}: everything that depends on one scene
+        alone (encoders + self-attention), so a scene can be encoded once and matched against many."""
+        enc = self.encode(batch)
+        mask = batch.mask
+        for kind in self.kinds:
+            if kind in self.self_attention:  # each scene attends to itself
+                enc[kind] = self.self_attention[kind](enc[kind], mask, enc[kind], mask)
+        return enc
+
+    def cross_features(self, ex: dict[str, Tensor], mask_x: Tensor, ey: dict[str, Tensor], mask_y: Tensor) -> tuple[Tensor, Tensor]:
+        """Final features F_X (B, M, D), F_Y (B, N, D) from per-scene encodings (:meth:`encode_scenes`) of X
+        (B, M, d per kind, mask (B, M)) and Y (B, N, d, mask (B, N)): cross-attention, then concatenation.
+
+        Both directions run as one stacked (2B, L) call per kind (L = max(M, N), padding masked out)."""
+        bsz, m, n = mask_x.shape[0], mask_x.shape[1], mask_y.shape[1]
+        length = max(m, n)
+        mask = torch.cat([_pad_to(mask_x, length, 1, False), _pad_to(mask_y, length, 1, False)], 0)
         swap = torch.cat([mask[bsz:], mask[:bsz]], 0)
         feats = []
         for kind in self.kinds:
-            f = enc[kind]
-            if kind in self.self_attention:  # each scene attends to itself
-                f = self.self_attention[kind](f, mask, f, mask)
+            f = torch.cat([_pad_to(ex[kind], length, 1), _pad_to(ey[kind], length, 1)], 0)
             if kind in self.cross_attention:  # X attends to Y and Y to X, from the same (self) features
                 f = self.cross_attention[kind](f, mask, torch.cat([f[bsz:], f[:bsz]], 0), swap)
             feats.append(f)
         out = torch.cat(feats, -1)
         return out[:bsz, :m], out[bsz:, :n]
 
+    def features(self, x: InstanceBatch, y: InstanceBatch) -> tuple[Tensor, Tensor]:
+        """Final instance features F_X (B, M, D) and F_Y (B, N, D) after attention, padded rows zero."""
+        bsz, m, n = x.batch_size, x.max_instances, y.max_instances
+        if y.batch_size != bsz:
+            raise ValueError(f"batch sizes differ: {bsz} and {y.batch_size}")
+        both = _stack_sides(x, y)  # rows [0, B) are the X scenes, [B, 2B) the Y scenes
+        enc = self.encode_scenes(both)
+        ex = {k: v[:bsz, :m] for k, v in enc.items()}
+        ey = {k: v[bsz:, :n] for k, v in enc.items()}
+        return self.cross_features(ex, both.mask[:bsz, :m], ey, both.mask[bsz:, :n])
+
     def scores(self, fx: Tensor, fy: Tensor) -> Tensor:
         """Affinity A = F_X W F_Y^T / sqrt(D), (B, M, N)."""
         return torch.einsum("bmd,de,bne->bmn", fx, self.affinity, fy) / math.sqrt(self.feature_dim)
+
+    def log_assignment(self, fx: Tensor, fy: Tensor, mask_x: Tensor, mask_y: Tensor, fast_sinkhorn: bool | None = None) -> Tensor:
+        """Log assignment (B, M+1, N+1) from final features F_X (B, M, D), F_Y (B, N, D) and masks."""
+        if fast_sinkhorn is None:
+            fast_sinkhorn = not torch.is_grad_enabled()
+        return log_sinkhorn(self.scores(fx, fy), self.dustbin, mask_x, mask_y, self.cfg.sinkhorn_iterations, fast=fast_sinkhorn)
 
     def forward(self, x: InstanceBatch, y: InstanceBatch, fast_sinkhorn: bool | None = None) -> Tensor:
         """Log assignment (B, M+1, N+1) of X's instances (rows) to Y's (columns), dustbin last, padding -inf.
@@ -482,6 +507,4 @@ class DeepSGM(nn.Module):
         ``fast_sinkhorn`` defaults to True when gradients are disabled (inference) and False otherwise.
         """
         fx, fy = self.features(x, y)
-        if fast_sinkhorn is None:
-            fast_sinkhorn = not torch.is_grad_enabled()
-        return log_sinkhorn(self.scores(fx, fy), self.dustbin, x.mask, y.mask, self.cfg.sinkhorn_iterations, fast=fast_sinkhorn)
+        return self.log_assignment(fx, fy, x.mask, y.mask, fast_sinkhorn)
