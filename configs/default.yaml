@@ -69,6 +69,9 @@ matching:
   attention_heads: 4
   attention_residual: true
   attention_ffn: false
+  self_attention_geometry: none
+  distance_embedding_dim: 24
+  distance_embedding_max_m: 60.0
   use_shape_branch: true
   use_spatial_branch: true
   use_self_attention: true
@@ -129,6 +132,7 @@ frontend:
   min_matches: 4
   max_coarse_fine_translation_m: 1.0
   max_coarse_fine_rotation_deg: 3.0
+  seeded_icp_max_iterations: null
 backend:
   odometry_sigma_rot_rad: 0.002
   odometry_sigma_trans_m: 0.02
@@ -266,3 +270,47 @@ training:
     z_jitter_m: 0.1
     max_dropout: 0.2
     max_centroid_noise_m: 0.1
+segmentation:
+  weights_path: null
+  inference_threads: 1
+  knn_window: 5
+  knn_k: 5
+  knn_cutoff_m: 1.0
+  knn_all_points: true
+  training:
+    seed: 0
+    train_sequences:
+    - '00'
+    - '01'
+    - '02'
+    - '03'
+    - '04'
+    - '05'
+    val_sequences:
+    - '06'
+    - '07'
+    frame_stride: 10
+    val_frame_stride: 20
+    max_frames_per_sequence: null
+    cache_dir: null
+    image_width: 1024
+    widths:
+    - 16
+    - 32
+    - 48
+    - 64
+    blocks:
+    - 0
+    - 1
+    - 2
+    stem_stride_w: 2
+    epochs: 40
+    steps_per_epoch: 150
+    batch_size: 8
+    crop_width: 512
+    lr: 0.003
+    lovasz_weight: 1.0
+    max_dropout: 0.1
+    flip_y_prob: 0.5
+    max_minutes: 55.0
+    threads: 1

@@ -193,6 +193,9 @@ class FrontendConfig(_Strict):
     max_coarse_fine_rotation_deg: float = Field(
         3.0, gt=0.0, description="ICP result rotated more than this from the instance estimate: fall back"
     )
+    seeded_icp_max_iterations: int | None = Field(
+        None, ge=1, description="ICP seeded by the instance estimate stops after this many iterations (null: odometry.kiss_icp.max_iterations)"
+    )
 
 
 class BackendConfig(_Strict):
@@ -240,6 +243,14 @@ class MatchingConfig(_Strict):
         True, description="projected residual + LayerNorm around attention (false: the paper's plain weighted sum)"
     )
     attention_ffn: bool = Field(False, description="feed-forward block after each attention (with attention_residual)")
+    self_attention_geometry: Literal["none", "distance"] = Field(
+        "none",
+        description="distance: self-attention logits get a query-dependent term of the embedded centroid distance to every "
+        "other instance of the scene (rigid-invariant, GeoTransformer-style), so features encode the whole layout, not "
+        "only the kNN neighbourhood that partial overlap changes",
+    )
+    distance_embedding_dim: int = Field(24, ge=1, description="Gaussian radial basis functions of the distance embedding")
+    distance_embedding_max_m: float = Field(60.0, gt=0.0, description="RBF centres spread evenly over [0, this] m")
     use_shape_branch: bool = Field(True, description="PointNet shape branch (false: DeepSGM-1)")
     use_spatial_branch: bool = Field(True, description="spatial GCN on centroids (false: DeepSGM-2)")
     use_self_attention: bool = Field(True, description="self-attention within a scene (false: DeepSGM-3)")
@@ -447,6 +458,53 @@ class TrainingConfig(_Strict):
         return v
 
 
+class SegmentationTrainingConfig(_Strict):
+    """Segmenter training (segmentation/training.py, ``sgm-odometry train segmenter``)."""
+
+    seed: int = Field(0, description="seed of the simulated worlds (seed*1000+XX), crops, augmentation and initialisation")
+    train_sequences: list[str] = Field(default_factory=lambda: ["00", "01", "02", "03", "04", "05"], min_length=1)
+    val_sequences: list[str] = Field(default_factory=lambda: ["06", "07"], min_length=1)
+    frame_stride: int = Field(10, ge=1, description="cache every n-th training frame")
+    val_frame_stride: int = Field(20, ge=1, description="cache every n-th validation frame (offset by half of it)")
+    max_frames_per_sequence: int | None = Field(None, ge=1, description="cache at most this many frames per sequence")
+    cache_dir: str | None = Field(None, description="range-image cache root (null: $XDG_CACHE_HOME/sgm-odometry/segmentation)")
+    image_width: int = Field(1024, ge=64, le=4096, description="range image columns W (rows: 64); multiple of 8 x stem_stride_w")
+    widths: list[int] = Field(default_factory=lambda: [16, 32, 48, 64], min_length=2, description="stem + encoder stage widths")
+    blocks: list[int] = Field(default_factory=lambda: [0, 1, 2], min_length=1, description="residual blocks per encoder stage")
+    stem_stride_w: int = Field(2, ge=1, le=4, description="the stem conv strides the width by this (the head upsamples back)")
+    epochs: int = Field(40, ge=1, description="epochs (the time budget usually ends training first)")
+    steps_per_epoch: int = Field(150, ge=1, description="optimiser steps per epoch")
+    batch_size: int = Field(8, ge=1, description="crops per step")
+    crop_width: int = Field(512, ge=16, description="training crops are this many columns wide")
+    lr: float = Field(3e-3, gt=0.0, description="peak AdamW learning rate (cosine schedule)")
+    lovasz_weight: float = Field(1.0, ge=0.0, description="weight of the Lovasz-softmax loss added to weighted CE (0: off)")
+    max_dropout: float = Field(0.1, ge=0.0, lt=1.0, description="a fraction uniform in [0, max] of the pixels is blanked")
+    flip_y_prob: float = Field(0.5, ge=0.0, le=1.0, description="probability of mirroring a crop (y -> -y)")
+    max_minutes: float = Field(55.0, ge=0.0, description="wall-clock budget of one training run (0: none)")
+    threads: int = Field(1, ge=0, description="torch threads while training (0: leave torch's setting)")
+
+
+class SegmentationConfig(_Strict):
+    """Built-in range-image segmenter (segmentation/), used by ``data.labels: predicted`` and ``segment``."""
+
+    weights_path: str | None = Field(
+        None, description="segmenter weights (.pt); null: the weights shipped in sgm_odometry/segmentation/weights/segmenter.pt"
+    )
+    inference_threads: int = Field(1, ge=0, description="torch threads while segmenting (0: leave torch's setting)")
+    knn_window: int = Field(5, ge=1, le=15, description="kNN clean-up: odd side of the pixel window searched per point")
+    knn_k: int = Field(5, ge=1, le=100, description="kNN clean-up: voting neighbours")
+    knn_cutoff_m: float = Field(1.0, gt=0.0, description="kNN clean-up: neighbours farther in range do not vote")
+    knn_all_points: bool = Field(True, description="kNN clean-up re-votes every point (false: only points hidden in the image)")
+    training: SegmentationTrainingConfig = Field(default_factory=SegmentationTrainingConfig)
+
+    @field_validator("knn_window")
+    @classmethod
+    def _odd(cls, v: int) -> int:
+        if v % 2 != 1:
+            raise ValueError("knn_window must be odd")
+        return v
+
+
 class Config(_Strict):
     """Root configuration."""
 
@@ -461,6 +519,7 @@ class Config(_Strict):
     viz: VizConfig = Field(default_factory=VizConfig)
     simulation: SimulationConfig = Field(default_factory=SimulationConfig)
     training: TrainingConfig = Field(default_factory=TrainingConfig)
+    segmentation: SegmentationConfig = Field(default_factory=SegmentationConfig)
 
 
 # --------------------------------------------------------------------------------------------------
