@@ -276,7 +276,7 @@ segmentation:
   knn_window: 5
   knn_k: 5
   knn_cutoff_m: 1.0
-  knn_all_points: true
+  knn_all_points: false
   training:
     seed: 0
     train_sequences:
@@ -297,8 +297,8 @@ segmentation:
     widths:
     - 16
     - 32
-    - 48
     - 64
+    - 96
     blocks:
     - 0
     - 1

@@ -469,7 +469,7 @@ class SegmentationTrainingConfig(_Strict):
     max_frames_per_sequence: int | None = Field(None, ge=1, description="cache at most this many frames per sequence")
     cache_dir: str | None = Field(None, description="range-image cache root (null: $XDG_CACHE_HOME/sgm-odometry/segmentation)")
     image_width: int = Field(1024, ge=64, le=4096, description="range image columns W (rows: 64); multiple of 8 x stem_stride_w")
-    widths: list[int] = Field(default_factory=lambda: [16, 32, 48, 64], min_length=2, description="stem + encoder stage widths")
+    widths: list[int] = Field(default_factory=lambda: [16, 32, 64, 96], min_length=2, description="stem + encoder stage widths")
     blocks: list[int] = Field(default_factory=lambda: [0, 1, 2], min_length=1, description="residual blocks per encoder stage")
     stem_stride_w: int = Field(2, ge=1, le=4, description="the stem conv strides the width by this (the head upsamples back)")
     epochs: int = Field(40, ge=1, description="epochs (the time budget usually ends training first)")
@@ -494,7 +494,10 @@ class SegmentationConfig(_Strict):
     knn_window: int = Field(5, ge=1, le=15, description="kNN clean-up: odd side of the pixel window searched per point")
     knn_k: int = Field(5, ge=1, le=100, description="kNN clean-up: voting neighbours")
     knn_cutoff_m: float = Field(1.0, gt=0.0, description="kNN clean-up: neighbours farther in range do not vote")
-    knn_all_points: bool = Field(True, description="kNN clean-up re-votes every point (false: only points hidden in the image)")
+    knn_all_points: bool = Field(
+        False, description="kNN clean-up votes for every point (RangeNet++); false: only for points farther than the "
+        "cutoff in range from the point their pixel shows (~10x cheaper)"
+    )
     training: SegmentationTrainingConfig = Field(default_factory=SegmentationTrainingConfig)
 
     @field_validator("knn_window")

@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "view": ("cmd_view", "play back a run's rerun recording"),
     "simulate": ("cmd_simulate", "generate a simulated KITTI/SemanticKITTI sequence"),
     "train": ("cmd_train", "train the DeepSGM matcher (or the segmenter)"),
+    "segment": ("cmd_segment", "label bare scans with the built-in range-image segmenter (SemanticKITTI .label files)"),
     "bench": ("cmd_bench", "benchmarks: instances, pairs, slam, sim-realism"),
     "dump-config": ("cmd_dump_config", "print the resolved configuration (defaults merged with --config)"),
 }

@@ -33,9 +33,11 @@ def make_dataset_from_args(args: argparse.Namespace, config: Any):  # type: igno
         if config.data.labels_dir is None:
             raise ConfigError("data.labels is 'files' but data.labels_dir is not set; set it or pass --labels-dir")
         labels_dir = Path(config.data.labels_dir)
-    if config.data.labels == "predicted":
-        raise ConfigError("data.labels: predicted needs the built-in segmenter, which is not built yet (issue 8); "
-                          "use ground_truth or files")
+    if config.data.labels == "predicted" and args.labels_dir is None:  # built-in segmenter on the fly (issue 8)
+        from sgm_odometry.datasets.predicted import PredictedLabelsDataset
+        from sgm_odometry.segmentation.segmenter import make_segmenter
+
+        return PredictedLabelsDataset(KittiDataset(args.data, args.sequence, load_labels=False), make_segmenter(config))
     return KittiDataset(args.data, args.sequence, labels_dir=labels_dir)
 
 

@@ -1,4 +1,4 @@
-"""``sgm-odometry train``: train the DeepSGM matcher (issue 5); the segmenter target is not built yet.
+"""``sgm-odometry train``: train the DeepSGM matcher (issue 5) or the range-image segmenter (issue 8).
 
     sgm-odometry train --simulate --out runs/matcher                      # simulated KITTI 00-05 / 06-07
     sgm-odometry train matcher --data /data/semantickitti --out runs/real --epochs 10
@@ -14,7 +14,7 @@ import argparse
 import os
 from pathlib import Path
 
-from sgm_odometry.cli.common import add_config_option, add_json_option, load_config_arg, not_available, write_json
+from sgm_odometry.cli.common import add_config_option, add_json_option, load_config_arg, write_json
 
 POSES_ENV = "SGM_ODOMETRY_KITTI_POSES"
 
@@ -25,7 +25,7 @@ def _seq_list(text: str) -> list[str]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("target", nargs="?", default="matcher", choices=["matcher", "segmenter"],
-                   help="what to train (default: matcher; segmenter: not built yet)")
+                   help="what to train (default: matcher; segmenter: the range-image segmenter, config segmentation.training)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--data", type=Path, metavar="ROOT", help="KITTI-layout root with sequences/XX/{velodyne,labels} and poses")
     src.add_argument("--simulate", action="store_true",
@@ -78,8 +78,10 @@ def _overridden(cfg, args: argparse.Namespace):  # type: ignore[no-untyped-def]
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config_arg(args)
-    if args.target == "segmenter":
-        return not_available("train segmenter", 0, "segmenter training is not built yet; `sgm-odometry train matcher` is")
+    if args.target == "segmenter":  # range-image segmenter (issue 8): sgm_odometry/cli/cmd_segment.py
+        from sgm_odometry.cli.cmd_segment import run_train_segmenter
+
+        return run_train_segmenter(args, cfg, args.poses_dir or default_poses_dir())
     import shutil
     import time
 

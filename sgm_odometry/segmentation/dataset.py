@@ -1,0 +1,241 @@
+"""Training data for the segmenter: labelled scans -> cached range images -> augmented crops.
+
+Cache layout of one sequence (``DIR``): ``images.npy`` (F, 5, H, W) float16 projected channels (range, x, y, z,
+intensity; 0 where empty), ``labels.npy`` (F, H, W) uint8 SemanticKITTI train ids of the shown points (0 =
+unlabelled or empty), ``frames.npy`` (F,) int64 frame indices, and ``meta.json`` (source description, projection,
+per-class pixel counts). A cache is rebuilt when its ``meta.json`` differs from what is asked for.
+
+Augmentation works on the cached images (cheap, no re-projection): a random yaw is a column roll with the
+x, y channels rotated by the same angle (exact up to the column quantisation), the y-flip mirrors the columns
+and negates y, and point dropout blanks random pixels (the points behind them are not revealed, unlike a real
+re-projection). Crops are random column windows of the rolled image.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sgm_odometry.errors import DataError
+from sgm_odometry.labelmap import semantic_kitti
+from sgm_odometry.segmentation.projection import ProjectionParams, project, project_labels
+from sgm_odometry.types import Scan
+
+log = logging.getLogger(__name__)
+
+N_TRAIN_CLASSES = 20  # SemanticKITTI train ids 0..19 (0 = unlabelled)
+
+
+def simulation_seed(seed: int, sequence: str) -> int:
+    """World seed of a simulated sequence (same convention as matcher training: seed * 1000 + int(XX))."""
+    try:
+        num = int(sequence)
+    except ValueError:
+        num = int(hashlib.sha256(sequence.encode()).hexdigest()[:6], 16)
+    return int(seed) * 1000 + num
+
+
+def select_frames(frame_indices: NDArray[np.int64], stride: int, offset: int = 0, max_frames: int | None = None) -> NDArray[np.int64]:
+    """Every ``stride``-th frame starting at ``offset``, at most ``max_frames`` of them (evenly spread)."""
+    sel = np.asarray(frame_indices, dtype=np.int64)[offset::max(1, int(stride))]
+    if max_frames is not None and sel.shape[0] > max_frames:
+        sel = sel[np.linspace(0, sel.shape[0] - 1, int(max_frames)).round().astype(np.int64)]
+    return sel
+
+
+@dataclass(frozen=True)
+class CachedSequence:
+    """Range images of one sequence (arrays may be read-only memory maps).
+
+    Attributes:
+        name: sequence name.
+        images: (F, 5, H, W) float16.
+        labels: (F, H, W) uint8 train ids.
+        frames: (F,) int64 frame indices.
+    """
+
+    name: str
+    images: NDArray[np.float16]
+    labels: NDArray[np.uint8]
+    frames: NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return int(self.frames.shape[0])
+
+
+def build_cache(scans: Iterable[Scan], n_frames: int, out_dir: Path, params: ProjectionParams, source: dict[str, Any],
+                progress: Callable[[int], None] | None = None) -> CachedSequence:
+    """Project ``n_frames`` labelled scans into ``out_dir`` (or reuse a matching cache there)."""
+    out_dir = Path(out_dir)
+    meta_path = out_dir / "meta.json"
+    want = {"source": source, "projection": asdict(params), "frames": int(n_frames)}
+    if meta_path.is_file():
+        have = json.loads(meta_path.read_text())
+        if {k: have.get(k) for k in want} == want:
+            return load_cache(out_dir)
+        log.info("%s: cache differs from the request, rebuilding", out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta_path.unlink(missing_ok=True)
+    lut = semantic_kitti().learning_lut
+    h, w = params.height, params.width
+    imgs = np.lib.format.open_memmap(out_dir / "images.npy", mode="w+", dtype=np.float16, shape=(n_frames, 5, h, w))
+    labs = np.lib.format.open_memmap(out_dir / "labels.npy", mode="w+", dtype=np.uint8, shape=(n_frames, h, w))
+    frames = np.zeros(n_frames, dtype=np.int64)
+    counts = np.zeros(N_TRAIN_CLASSES, dtype=np.int64)
+    k = 0
+    for scan in scans:
+        if k >= n_frames:
+            break
+        if scan.semantic_raw is None:
+            raise DataError(f"frame {scan.frame_index:06d} has no labels; segmenter training needs labelled scans")
+        rimg = project(scan.points, params)
+        train = lut[scan.semantic_raw.astype(np.int64)]
+        lab = project_labels(train, rimg).astype(np.uint8)
+        imgs[k] = rimg.image.astype(np.float16)
+        labs[k] = lab
+        frames[k] = scan.frame_index
+        counts += np.bincount(lab[rimg.mask], minlength=N_TRAIN_CLASSES)[:N_TRAIN_CLASSES]
+        k += 1
+        if progress is not None:
+            progress(1)
+    if k != n_frames:
+        raise DataError(f"{out_dir}: expected {n_frames} scans, got {k}")
+    imgs.flush()
+    labs.flush()
+    del imgs, labs
+    np.save(out_dir / "frames.npy", frames)
+    want["pixel_counts"] = counts.tolist()
+    meta_path.write_text(json.dumps(want, indent=1))
+    return load_cache(out_dir)
+
+
+def load_cache(out_dir: Path) -> CachedSequence:
+    """Open a cache written by :func:`build_cache` (memory-mapped, read-only)."""
+    out_dir = Path(out_dir)
+    try:
+        images = np.load(out_dir / "images.npy", mmap_mode="r")
+        labels = np.load(out_dir / "labels.npy", mmap_mode="r")
+        frames = np.load(out_dir / "frames.npy")
+        name = str(json.loads((out_dir / "meta.json").read_text())["source"].get("sequence", out_dir.name))
+    except (OSError, ValueError, KeyError) as err:
+        raise DataError(f"{out_dir}: unreadable segmenter cache ({err}); delete the folder to rebuild it") from None
+    return CachedSequence(name, images, labels, frames)
+
+
+def pixel_counts(seqs: Iterable[CachedSequence]) -> NDArray[np.int64]:
+    """(20,) labelled pixel count per train class over cached sequences."""
+    out = np.zeros(N_TRAIN_CLASSES, dtype=np.int64)
+    for s in seqs:
+        out += np.bincount(np.asarray(s.labels).ravel(), minlength=N_TRAIN_CLASSES)[:N_TRAIN_CLASSES]
+    return out
+
+
+@dataclass(frozen=True)
+class AugmentSettings:
+    """Augmentation of a training crop (see the module docstring)."""
+
+    random_yaw: bool = True
+    flip_y_prob: float = 0.5
+    max_dropout: float = 0.1
+    crop_width: int = 512
+
+
+def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.random.Generator,
+            aug: AugmentSettings) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """One augmented crop: image (5, H, W) -> (5, H, crop_width) float32, label (H, W) -> (H, crop_width) int64."""
+    img = np.asarray(image, dtype=np.float32).copy()
+    lab = np.asarray(label, dtype=np.int64).copy()
+    w = img.shape[-1]
+    if aug.flip_y_prob > 0 and rng.random() < aug.flip_y_prob:
+        # y -> -y mirrors the azimuth: column c -> W - 1 - c (about the forward column)
+        img = img[:, :, ::-1].copy()
+        lab = lab[:, ::-1].copy()
+        img[2] = -img[2]
+    if aug.random_yaw:
+        shift = int(rng.integers(0, w))
+        ang = 2.0 * np.pi * shift / w  # rolling right by `shift` columns = rotating by -ang about z
+        img = np.roll(img, shift, axis=-1)
+        lab = np.roll(lab, shift, axis=-1)
+        c, s = np.cos(-ang), np.sin(-ang)
+        x, y = img[1].copy(), img[2].copy()
+        img[1] = c * x - s * y
+        img[2] = s * x + c * y
+    if aug.max_dropout > 0:
+        p = rng.uniform(0.0, aug.max_dropout)
+        drop = rng.random(lab.shape) < p
+        img[:, drop] = 0.0
+        lab[drop] = 0
+    cw = min(int(aug.crop_width), w)
+    if cw < w:
+        c0 = int(rng.integers(0, w - cw + 1))
+        img = img[:, :, c0:c0 + cw]
+        lab = lab[:, c0:c0 + cw]
+    return np.ascontiguousarray(img), np.ascontiguousarray(lab)
+
+
+@dataclass(frozen=True)
+class DataSource:
+    """Where labelled scans come from: ``simulate`` along KITTI pose files, or a KITTI-layout ``kitti`` root."""
+
+    kind: str
+    poses_dir: Path | None = None
+    root: Path | None = None
+
+
+def open_sequence(source: DataSource, sequence: str, seed: int, simulation_config: Any = None) -> tuple[Any, dict[str, Any]]:
+    """(Dataset, source description) of one sequence; raises DataError with what to pass."""
+    if source.kind == "simulate":
+        from sgm_odometry.datasets.synthetic import SyntheticDataset
+
+        if source.poses_dir is None:
+            raise DataError("simulated segmenter training needs a folder of KITTI pose files (--poses-dir)")
+        pf = Path(source.poses_dir) / f"{sequence}.txt"
+        if not pf.is_file():
+            raise DataError(f"{pf}: pose file not found; pass --poses-dir with KITTI poses/XX.txt files")
+        sseed = simulation_seed(seed, sequence)
+        ds = SyntheticDataset(poses_file=pf, seed=sseed, sequence=sequence, config=simulation_config)
+        sim = simulation_config.model_dump(mode="json") if hasattr(simulation_config, "model_dump") else None
+        desc = {"kind": "simulate", "sequence": sequence, "poses_sha": hashlib.sha256(pf.read_bytes()).hexdigest()[:16],
+                "seed": sseed, "simulation": sim, "simulator_code": _simulator_code_hash()}
+        return ds, desc
+    if source.kind == "kitti":
+        from sgm_odometry.datasets.kitti import KittiDataset
+
+        if source.root is None:
+            raise DataError("KITTI-layout segmenter training needs --data ROOT")
+        ds = KittiDataset(source.root, sequence, require_labels=True)
+        return ds, {"kind": "kitti", "sequence": sequence, "root": str(Path(source.root).resolve())}
+    raise DataError(f"unknown data kind {source.kind!r} (simulate or kitti)")
+
+
+def _simulator_code_hash() -> str:
+    import sgm_odometry.simulation as sim
+
+    h = hashlib.sha256()
+    for f in sorted(Path(sim.__file__).parent.glob("*.py")):
+        h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def cache_sequences(source: DataSource, sequences: Iterable[str], cache_root: Path, params: ProjectionParams, seed: int,
+                    stride: int, max_frames: int | None = None, offset: int = 0, simulation_config: Any = None,
+                    progress: Callable[[int], None] | None = None) -> list[CachedSequence]:
+    """Cache (or reuse) every ``stride``-th frame of each sequence under ``cache_root/<kind>-<seq>-s<stride>...``."""
+    out = []
+    for seq in sequences:
+        ds, desc = open_sequence(source, seq, seed, simulation_config)
+        frames = select_frames(ds.frame_indices, stride, offset, max_frames)
+        desc = dict(desc, stride=int(stride), offset=int(offset), max_frames=max_frames)
+        tag = hashlib.sha256(json.dumps(desc, sort_keys=True).encode()).hexdigest()[:10]
+        cdir = Path(cache_root) / f"{source.kind}-{seq}-{tag}"
+        scans = (ds.scan(int(i)) for i in frames)
+        out.append(build_cache(scans, int(frames.shape[0]), cdir, params, desc, progress))
+    return out

@@ -1,0 +1,119 @@
+"""Compact range-image encoder-decoder for CPU inference (in the spirit of RangeNet++ / SalsaNext).
+
+Input (B, 5, H, W) normalised channels (range, x, y, z, intensity; 0 where a pixel is empty) plus a
+validity mask channel, output (B, n_classes, H, W) logits over the SemanticKITTI train classes (0 =
+unlabelled). The encoder halves both image axes at each stage; the decoder upsamples bilinearly, concatenates
+the skip connection and fuses it with a residual block. Padding along the width wraps around (a range image
+is a full 360 degree sweep). No weights are loaded here: see :mod:`sgm_odometry.segmentation.segmenter`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass(frozen=True)
+class SegNetSpec:
+    """Architecture of :class:`RangeSegNet` (stored with the weights; must match them).
+
+    Attributes:
+        in_channels: input channels (5 projected channels + 1 validity mask).
+        n_classes: output classes (20 = SemanticKITTI train classes incl. unlabelled).
+        widths: channel width of the stem and each encoder stage (len = 1 + number of downsamplings).
+        blocks: residual blocks per encoder stage after its downsampling.
+    """
+
+    in_channels: int = 6
+    n_classes: int = 20
+    widths: tuple[int, ...] = (16, 32, 48, 64)
+    blocks: tuple[int, ...] = field(default=(0, 1, 2))
+    stem_stride_w: int = 1
+
+    def to_dict(self) -> dict[str, object]:
+        d = asdict(self)
+        d["widths"] = list(self.widths)
+        d["blocks"] = list(self.blocks)
+        return d
+
+    @staticmethod
+    def from_dict(d: dict[str, object]) -> "SegNetSpec":
+        return SegNetSpec(in_channels=int(d["in_channels"]), n_classes=int(d["n_classes"]),  # type: ignore[arg-type]
+                          widths=tuple(int(w) for w in d["widths"]),  # type: ignore[attr-defined]
+                          blocks=tuple(int(b) for b in d["blocks"]),  # type: ignore[attr-defined]
+                          stem_stride_w=int(d.get("stem_stride_w", 1)))  # type: ignore[arg-type,union-attr]
+
+
+class _Conv(nn.Sequential):
+    """3x3 conv + BN + LeakyReLU (zero padding: cheaper on the CPU than wrapping the width)."""
+
+    def __init__(self, c_in: int, c_out: int, stride: int | tuple[int, int] = 1, dilation: int = 1) -> None:
+        super().__init__(
+            nn.Conv2d(c_in, c_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=False),
+            nn.BatchNorm2d(c_out),
+            nn.LeakyReLU(0.1, inplace=True),
+        )
+
+
+class _ResBlock(nn.Module):
+    def __init__(self, c: int, dilation: int = 1) -> None:
+        super().__init__()
+        self.a = _Conv(c, c)
+        self.b = _Conv(c, c, dilation=dilation)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.b(self.a(x))
+
+
+class _Up(nn.Module):
+    """1x1 projection at low resolution, bilinear upsampling, add the skip, one 3x3 fusion conv."""
+
+    def __init__(self, c_low: int, c_skip: int) -> None:
+        super().__init__()
+        self.proj = nn.Sequential(nn.Conv2d(c_low, c_skip, 1, bias=False), nn.BatchNorm2d(c_skip))
+        self.fuse = _Conv(c_skip, c_skip)
+
+    def forward(self, low: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        up = F.interpolate(self.proj(low), size=skip.shape[-2:], mode="bilinear", align_corners=False)
+        return self.fuse(up + skip)
+
+
+class RangeSegNet(nn.Module):
+    """Encoder-decoder over (B, in_channels, H, W) range images -> (B, n_classes, H, W) logits.
+
+    H and W must be divisible by 2 ** (len(widths) - 1).
+    """
+
+    def __init__(self, spec: SegNetSpec | None = None) -> None:
+        super().__init__()
+        self.spec = spec or SegNetSpec()
+        w = self.spec.widths
+        if len(self.spec.blocks) != len(w) - 1:
+            raise ValueError("blocks needs one entry per encoder stage (len(widths) - 1)")
+        self.stem = _Conv(self.spec.in_channels, w[0], stride=(1, self.spec.stem_stride_w))
+        self.down = nn.ModuleList()
+        for i, nb in enumerate(self.spec.blocks):
+            layers: list[nn.Module] = [_Conv(w[i], w[i + 1], stride=2)]
+            layers += [_ResBlock(w[i + 1], dilation=1 + (j % 2)) for j in range(nb)]
+            self.down.append(nn.Sequential(*layers))
+        self.up = nn.ModuleList(_Up(w[i + 1], w[i]) for i in reversed(range(len(w) - 1)))
+        self.head = nn.Conv2d(w[0], self.spec.n_classes, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        skips = [self.stem(x)]
+        for d in self.down:
+            skips.append(d(skips[-1]))
+        y = skips[-1]
+        for k, up in enumerate(self.up):
+            y = up(y, skips[-2 - k])
+        y = self.head(y)
+        if self.spec.stem_stride_w != 1:
+            y = F.interpolate(y, size=x.shape[-2:], mode="bilinear", align_corners=False)
+        return y
+
+
+def count_parameters(model: nn.Module) -> int:
+    return int(sum(p.numel() for p in model.parameters()))

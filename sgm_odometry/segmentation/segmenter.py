@@ -1,0 +1,187 @@
+"""Segmenter facade: weights file IO and per-scan inference (points -> SemanticKITTI raw labels).
+
+Weights file (``.pt``, written by :func:`save_weights`): ``torch.save`` of ``{"metadata": {...}, "state_dict":
+...}`` with metadata keys ``format`` (``sgm-odometry/segmenter-weights``), ``version``, ``spec`` (the
+:class:`SegNetSpec`), ``projection`` (:class:`ProjectionParams`), ``channel_mean`` / ``channel_std`` (5 values
+each, the input normalisation), ``torch_version`` and ``extra`` (free form: data, seed, epochs, metrics).
+Loaded with ``torch.load(weights_only=True)``.
+
+Labels come out as raw SemanticKITTI ids (``learning_map_inv`` of the predicted train class, e.g. 10 for
+car), so downstream code maps them through the label map exactly like ground-truth ``.label`` files.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from contextlib import contextmanager
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from sgm_odometry.errors import ModelError
+from sgm_odometry.labelmap import semantic_kitti
+from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec
+from sgm_odometry.segmentation.postprocess import KnnParams, knn_labels
+from sgm_odometry.segmentation.projection import ProjectionParams, RangeImage, project
+
+log = logging.getLogger(__name__)
+
+WEIGHTS_FORMAT = "sgm-odometry/segmenter-weights"
+WEIGHTS_VERSION = 1
+#: the shipped weights (package data); ``segmentation.weights_path`` overrides them
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent / "weights" / "segmenter.pt"
+
+
+def train_to_raw_lut() -> NDArray[np.uint32]:
+    """(20,) uint32 raw SemanticKITTI id of each train id (learning_map_inv; 0 -> 0 unlabelled)."""
+    lm = semantic_kitti()
+    out = np.zeros(len(lm.train_names), dtype=np.uint32)
+    for t, name in lm.train_names.items():
+        out[t] = 0 if t == 0 else lm.raw_id(name)
+    return out
+
+
+def network_input(image: NDArray[np.floating], mask: NDArray[np.bool_], mean: NDArray[np.floating],
+                  std: NDArray[np.floating]) -> NDArray[np.float32]:
+    """(..., 6, H, W) float32 network input from (..., 5, H, W) channels and (..., H, W) validity mask."""
+    img = np.asarray(image, dtype=np.float32)
+    m = np.asarray(mask, dtype=np.float32)[..., None, :, :]
+    mean_ = np.asarray(mean, dtype=np.float32).reshape(5, 1, 1)
+    std_ = np.asarray(std, dtype=np.float32).reshape(5, 1, 1)
+    x = (img - mean_) / std_ * m
+    return np.concatenate([x, m], axis=-3)
+
+
+@contextmanager
+def _torch_threads(n: int):  # type: ignore[no-untyped-def]
+    old = torch.get_num_threads()
+    if n > 0 and n != old:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if n > 0 and n != old:
+            torch.set_num_threads(old)
+
+
+def save_weights(path: Path | str, model: RangeSegNet, projection: ProjectionParams, channel_mean: NDArray[np.floating],
+                 channel_std: NDArray[np.floating], extra: dict[str, Any] | None = None) -> Path:
+    """Write a weights file loadable by :func:`load_weights`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "format": WEIGHTS_FORMAT, "version": WEIGHTS_VERSION, "spec": model.spec.to_dict(),
+        "projection": asdict(projection), "channel_mean": [float(v) for v in channel_mean],
+        "channel_std": [float(v) for v in channel_std], "torch_version": str(torch.__version__), "extra": extra or {},
+    }
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    torch.save({"metadata": meta, "state_dict": state}, path)
+    return path
+
+
+def load_weights(path: Path | str) -> tuple[RangeSegNet, dict[str, Any]]:
+    """(model in eval mode, metadata) from a weights file; raises ModelError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ModelError(f"{path}: segmenter weights not found; train them with `sgm-odometry train segmenter` "
+                         "or set segmentation.weights_path")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+        meta = blob["metadata"]
+        if meta.get("format") != WEIGHTS_FORMAT:
+            raise ModelError(f"{path}: not a segmenter weights file (format {meta.get('format')!r})")
+        if int(meta.get("version", -1)) != WEIGHTS_VERSION:
+            raise ModelError(f"{path}: weights version {meta.get('version')} is not {WEIGHTS_VERSION}; retrain")
+        model = RangeSegNet(SegNetSpec.from_dict(meta["spec"]))
+        model.load_state_dict(blob["state_dict"])
+    except ModelError:
+        raise
+    except Exception as err:  # corrupt file, wrong keys, wrong shapes
+        raise ModelError(f"{path}: cannot load segmenter weights ({type(err).__name__}: {err}); "
+                         "use a file written by `sgm-odometry train segmenter`") from None
+    model.eval()
+    return model, meta
+
+
+class Segmenter:
+    """Range-image segmentation of one scan at a time.
+
+    Args:
+        model: the network (eval mode).
+        projection: range-image geometry the network was trained with.
+        channel_mean, channel_std: (5,) input normalisation.
+        knn: back-projection clean-up settings.
+        threads: torch threads during inference (0: leave torch's setting).
+    """
+
+    def __init__(self, model: RangeSegNet, projection: ProjectionParams, channel_mean: NDArray[np.floating],
+                 channel_std: NDArray[np.floating], knn: KnnParams | None = None, threads: int = 1) -> None:
+        self.model = model.eval().to(memory_format=torch.channels_last)
+        self.projection = projection
+        self.mean = np.asarray(channel_mean, dtype=np.float32)
+        self.std = np.asarray(channel_std, dtype=np.float32)
+        self.knn = knn or KnnParams()
+        self.threads = int(threads)
+        self._raw_lut = train_to_raw_lut()
+        self.metadata: dict[str, Any] = {}
+        #: seconds of the last call per step: project, network, knn
+        self.last_timing_s: dict[str, float] = {}
+
+    def pixel_logits(self, rimg: RangeImage) -> NDArray[np.float32]:
+        """(n_classes, H, W) logits of a projected scan."""
+        x = torch.from_numpy(network_input(rimg.image, rimg.mask, self.mean, self.std)[None])
+        with _torch_threads(self.threads), torch.inference_mode():
+            out = self.model(x.contiguous(memory_format=torch.channels_last))
+        return out[0].float().numpy()
+
+    def predict_train(self, points: NDArray[np.floating]) -> NDArray[np.int64]:
+        """(N,) SemanticKITTI train ids (1..19) of (N, 4) points (x, y, z [m], intensity; LiDAR frame)."""
+        pts = np.asarray(points, dtype=np.float32)
+        if pts.ndim != 2 or pts.shape[1] < 4:
+            raise ValueError(f"points must be (N, 4), got {pts.shape}")
+        t0 = time.perf_counter()
+        rimg = project(pts, self.projection)
+        t1 = time.perf_counter()
+        logits = self.pixel_logits(rimg)
+        logits[0] = -np.inf  # never predict 'unlabelled'
+        lab_img = logits.argmax(axis=0)
+        t2 = time.perf_counter()
+        with _torch_threads(self.threads):
+            out = knn_labels(rimg.image[0], lab_img, rimg.rows, rimg.cols, rimg.ranges_m, logits.shape[0], self.knn,
+                             pixel_point=rimg.pixel_point)
+        t3 = time.perf_counter()
+        self.last_timing_s = {"project": t1 - t0, "network": t2 - t1, "knn": t3 - t2}
+        return out
+
+    def predict(self, points: NDArray[np.floating]) -> NDArray[np.uint32]:
+        """(N,) uint32 SemanticKITTI labels (raw semantic id in the low 16 bits, instance 0) of (N, 4) points."""
+        return self._raw_lut[self.predict_train(points)]
+
+
+def resolve_weights_path(config: Any) -> Path:
+    """``segmentation.weights_path`` if set, else the shipped weights file."""
+    seg = getattr(config, "segmentation", None)
+    wp = getattr(seg, "weights_path", None) if seg is not None else None
+    return Path(wp) if wp else SHIPPED_WEIGHTS
+
+
+def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -> Segmenter:
+    """Load the segmenter named by ``config.segmentation`` (or ``weights_path``); raises ModelError."""
+    path = Path(weights_path) if weights_path is not None else resolve_weights_path(config)
+    model, meta = load_weights(path)
+    seg = getattr(config, "segmentation", None)
+    knn = KnnParams()
+    threads = 1
+    if seg is not None:
+        knn = KnnParams(window=seg.knn_window, k=seg.knn_k, cutoff_m=seg.knn_cutoff_m, all_points=seg.knn_all_points)
+        threads = seg.inference_threads
+    s = Segmenter(model, ProjectionParams(**meta["projection"]), meta["channel_mean"], meta["channel_std"], knn=knn,
+                  threads=threads)
+    s.metadata = meta
+    log.info("segmenter weights %s (%s)", path, meta.get("extra", {}).get("summary", ""))
+    return s

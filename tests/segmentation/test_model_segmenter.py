@@ -1,0 +1,121 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from sgm_odometry.config import config_from_dict
+from sgm_odometry.datasets.predicted import PredictedLabelsDataset
+from sgm_odometry.errors import ModelError
+from sgm_odometry.labelmap import semantic_kitti
+from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec
+from sgm_odometry.segmentation.segmenter import load_weights, make_segmenter, network_input, train_to_raw_lut
+from sgm_odometry.types import Scan
+from tests.segmentation.conftest import TINY_SPEC, ring_scan
+
+
+@pytest.mark.parametrize("stride", [1, 2])
+def test_model_keeps_the_image_size(stride: int) -> None:
+    m = RangeSegNet(SegNetSpec(widths=(4, 8, 8), blocks=(1, 0), stem_stride_w=stride, n_classes=20)).eval()
+    with torch.no_grad():
+        out = m(torch.zeros(2, 6, 16, 64))
+    assert out.shape == (2, 20, 16, 64)
+
+
+def test_spec_round_trip_and_block_count_check() -> None:
+    s = SegNetSpec(widths=(8, 16, 24), blocks=(1, 2), stem_stride_w=2)
+    assert SegNetSpec.from_dict(s.to_dict()) == s
+    with pytest.raises(ValueError):
+        RangeSegNet(SegNetSpec(widths=(8, 16), blocks=(1, 1)))
+
+
+def test_network_input_masks_empty_pixels() -> None:
+    img = np.ones((5, 4, 8), np.float32) * 3
+    mask = np.zeros((4, 8), bool)
+    mask[1, 2] = True
+    x = network_input(img, mask, np.full(5, 1.0), np.full(5, 2.0))
+    assert x.shape == (6, 4, 8)
+    assert np.allclose(x[:5, 1, 2], 1.0) and x[5, 1, 2] == 1.0
+    assert np.count_nonzero(x) == 6
+
+
+def test_train_to_raw_lut_inverts_the_learning_map() -> None:
+    lm = semantic_kitti()
+    lut = train_to_raw_lut()
+    assert lut[0] == 0
+    np.testing.assert_array_equal(lm.to_train(lut[1:]), np.arange(1, 20))
+
+
+def test_weights_round_trip_and_predict_gives_raw_ids(tiny_weights: Path) -> None:
+    model, meta = load_weights(tiny_weights)
+    assert meta["spec"]["widths"] == list(TINY_SPEC.widths)
+    seg = make_segmenter(None, weights_path=tiny_weights)
+    pts = ring_scan(np.random.default_rng(0))
+    lab = seg.predict(pts)
+    assert lab.shape == (pts.shape[0],) and lab.dtype == np.uint32
+    train = semantic_kitti().to_train(lab)
+    assert (train >= 1).all()  # never 'unlabelled', always a raw id of a train class
+    assert set(seg.last_timing_s) == {"project", "network", "knn"}
+    # same weights, same answer
+    np.testing.assert_array_equal(make_segmenter(None, weights_path=tiny_weights).predict(pts), lab)
+
+
+def test_config_selects_weights_and_missing_or_corrupt_files_are_model_errors(tmp_path: Path, tiny_weights: Path) -> None:
+    cfg = config_from_dict({"segmentation": {"weights_path": str(tiny_weights), "knn_k": 3}}, "test")
+    seg = make_segmenter(cfg)
+    assert seg.knn.k == 3
+    with pytest.raises(ModelError, match="not found"):
+        make_segmenter(config_from_dict({"segmentation": {"weights_path": str(tmp_path / "nope.pt")}}, "test"))
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a torch file")
+    with pytest.raises(ModelError, match="cannot load"):
+        load_weights(bad)
+    torch.save({"metadata": {"format": "other"}, "state_dict": {}}, tmp_path / "other.pt")
+    with pytest.raises(ModelError, match="not a segmenter"):
+        load_weights(tmp_path / "other.pt")
+
+
+class _ListDataset:
+    sequence = "42"
+
+    def __init__(self, scans: list[Scan]) -> None:
+        self._scans = scans
+
+    @property
+    def frame_indices(self) -> np.ndarray:
+        return np.arange(len(self._scans), dtype=np.int64)
+
+    @property
+    def calib(self):  # type: ignore[no-untyped-def]
+        return "calib"
+
+    def scan(self, i: int) -> Scan:
+        return self._scans[i]
+
+    def gt_poses_lidar(self) -> np.ndarray:
+        return np.tile(np.eye(4), (len(self._scans), 1, 1))
+
+    def timestamps_s(self) -> None:
+        return None
+
+    def __len__(self) -> int:
+        return len(self._scans)
+
+    def gt_poses_camera(self) -> str:
+        return "passed through"
+
+
+def test_predicted_labels_dataset_replaces_labels(tiny_weights: Path) -> None:
+    pts = ring_scan(np.random.default_rng(1))
+    gt = np.full(pts.shape[0], 40, np.uint16)
+    base = _ListDataset([Scan(0, pts, gt, np.full(pts.shape[0], 7, np.uint16)), Scan(1, pts[:100])])
+    seg = make_segmenter(None, weights_path=tiny_weights)
+    ds = PredictedLabelsDataset(base, seg)
+    s0, s1 = list(ds)
+    np.testing.assert_array_equal(s0.semantic_raw, seg.predict(pts) & 0xFFFF)
+    assert s0.instance_id is not None and not s0.instance_id.any()
+    assert s1.has_labels and s1.semantic_raw.shape == (100,)
+    assert len(ds.predict_seconds) == 2 and ds.has_labels and ds.sequence == "42"
+    assert ds.gt_poses_lidar().shape == (2, 4, 4) and ds.gt_poses_camera() == "passed through"
