@@ -15,6 +15,7 @@ BENCHES: dict[str, str] = {
     "pairs": "pair registration: RTE/RRE/RR/IP/IR vs ICP and KISS-ICP (issue 5)",
     "slam": "full pipeline vs kiss_icp_pipeline on the same data (issue 6)",
     "sim-realism": "simulated vs real SemanticKITTI scans side by side (issue 3)",
+    "segmentation": "built-in segmenter: IoU on held-out sim and real frames, ms/scan, pipeline GT vs predicted labels (issue 8)",
 }
 
 

@@ -1,0 +1,248 @@
+"""``sgm-odometry bench segmentation``: the built-in segmenter's accuracy, speed and effect on the pipeline.
+
+    sgm-odometry bench segmentation --json seg.json                    # held-out sim 08-10, real frames, pipeline on sim 08
+    sgm-odometry bench segmentation --no-pipeline --frames-per-sequence 20
+
+1. Held-out simulated scans (sequences 08-10 by default; the simulator follows the KITTI poses with world seed
+   ``seed*1000+XX``, as training does): per-class IoU over points (after the kNN back-projection) against the
+   simulator's labels, points labelled 0 (unlabelled, beyond 50 m) left out, as SemanticKITTI does.
+2. The labelled real SemanticKITTI frames in ``../shared/data/real`` (seq 07 frames 0-3; seq 00 frames 0-2, 52,
+   4501): the same IoU. The network never saw real data, so this measures the simulation gap.
+3. Time per scan (projection + network + kNN), median, with ``segmentation.inference_threads`` threads, and with
+   2 threads.
+4. The pipeline (``runner.run_sequence``) twice on the same simulated sequence, ground-truth vs predicted labels:
+   t_err, r_err, ATE, loops accepted / false.
+
+mIoU is the mean over the classes present in the ground truth: ``miou_instance`` over the configured instance
+classes (``semantics.classes``), ``miou_all`` over every present train class; ``absent_classes`` lists the rest.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from sgm_odometry.cli.common import add_config_option, add_json_option, load_config_arg, write_json
+
+# the labelled real frames listed in ../shared/data/real/INDEX.md: (sequence, frame, scan file, label file)
+_REAL_FRAMES: list[tuple[str, int, str, str]] = (
+    [("07", i, f"segnet4d/demo_data/velodyne/{i:06d}.bin", f"segnet4d/demo_data/labels/{i:06d}.label") for i in range(4)]
+    + [("00", i, f"patchworkpp/data/{i:06d}.bin", f"semkitti_visualizer/src/example/label/{i:06d}.label") for i in range(3)]
+    + [("00", i, f"sglc/demo_data/positive/{i:06d}.bin", f"sglc/demo_data/positive/{i:06d}.label") for i in (52, 4501)]
+)
+
+
+def _seqs(text: str) -> list[str]:
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def default_real_dir() -> Path:
+    import sgm_odometry
+
+    return Path(sgm_odometry.__file__).resolve().parents[1] / ".." / "shared" / "data" / "real"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", type=Path, default=None, metavar="PT", help="segmenter weights (default: config / shipped)")
+    p.add_argument("--poses-dir", type=Path, default=None, metavar="DIR",
+                   help="KITTI poses XX.txt to simulate along (default: ../shared/data/real/mdgat_kitti/KITTI/poses)")
+    p.add_argument("--sequences", type=_seqs, default=["08", "09", "10"], metavar="XX,..", help="held-out simulated sequences")
+    p.add_argument("--frames-per-sequence", type=int, default=12, metavar="N", help="scans per held-out sequence (evenly spread)")
+    p.add_argument("--seed", type=int, default=None, metavar="S", help="world seed base (default: segmentation.training.seed)")
+    p.add_argument("--real", type=Path, default=None, metavar="DIR", help="real data folder (default: ../shared/data/real)")
+    p.add_argument("--pipeline-sequence", default="08", metavar="XX", help="simulated sequence of the pipeline comparison")
+    p.add_argument("--pipeline-frames", type=int, default=400, metavar="N", help="frames of the pipeline comparison")
+    p.add_argument("--no-pipeline", action="store_true", help="skip the pipeline comparison (GT vs predicted labels)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directories of the pipeline comparison")
+    add_config_option(p)
+    add_json_option(p)
+
+
+def _iou_report(cm: Any, instance_names: list[str]) -> dict[str, Any]:
+    import numpy as np
+
+    from sgm_odometry.labelmap import semantic_kitti
+    from sgm_odometry.segmentation.training import instance_class_ids, iou_from_confusion, miou
+
+    names = semantic_kitti().train_names
+    iou = iou_from_confusion(cm)
+    gt = cm.sum(1)
+    present = [c for c in range(1, 20) if gt[c] > 0]
+    inst = instance_class_ids(instance_names)
+    return {
+        "points": int(cm.sum()),
+        "accuracy": float(np.trace(cm) / max(cm.sum(), 1)),
+        "miou_instance": miou(iou, inst, gt),
+        "miou_all": miou(iou, range(1, 20), gt),
+        "iou": {names[c]: float(iou[c]) for c in present},
+        "gt_points": {names[c]: int(gt[c]) for c in present},
+        "absent_classes": [names[c] for c in range(1, 20) if gt[c] == 0],
+        "instance_classes_absent": [n for n, c in zip(instance_names, inst) if gt[c] == 0],
+    }
+
+
+def _print_iou(title: str, rep: dict[str, Any], instance_names: list[str]) -> None:
+    print(f"\n{title}: {rep['points']} labelled points, accuracy {rep['accuracy']:.3f}, "
+          f"mIoU instance classes {rep['miou_instance']:.3f}, mIoU all present {rep['miou_all']:.3f}")
+    for name, v in rep["iou"].items():
+        star = "*" if name in instance_names else " "
+        print(f"  {star} {name:<14} {v:6.3f}   ({rep['gt_points'][name]} pts)")
+    if rep["absent_classes"]:
+        print(f"    absent from the ground truth: {', '.join(rep['absent_classes'])}")
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from sgm_odometry.cli.cmd_train import default_poses_dir
+    from sgm_odometry.datasets.synthetic import SyntheticDataset
+    from sgm_odometry.errors import DataError
+    from sgm_odometry.io.pointcloud import read_bin, read_label
+    from sgm_odometry.labelmap import semantic_kitti
+    from sgm_odometry.segmentation.dataset import simulation_seed
+    from sgm_odometry.segmentation.segmenter import make_segmenter
+    from sgm_odometry.segmentation.training import confusion
+
+    cfg = load_config_arg(args)
+    seg = make_segmenter(cfg, weights_path=args.weights)
+    lut = semantic_kitti().learning_lut
+    inst_names = list(cfg.semantics.classes)
+    seed = cfg.segmentation.training.seed if args.seed is None else args.seed
+    poses_dir = args.poses_dir or default_poses_dir()
+    if poses_dir is None or not Path(poses_dir).is_dir():
+        raise DataError(f"no KITTI pose folder to simulate along ({poses_dir}); pass --poses-dir DIR (poses/XX.txt)")
+    out: dict[str, Any] = {"weights": seg.metadata.get("extra", {}).get("summary", ""),
+                           "threads": seg.threads, "seed": seed}
+
+    def evaluate(points: Any, gt_raw: Any) -> Any:
+        pred = seg.predict_train(points)
+        return confusion(pred, lut[np.asarray(gt_raw, dtype=np.int64) & 0xFFFF])
+
+    # 1. held-out simulated scans
+    cm = np.zeros((20, 20), dtype=np.int64)
+    per_seq: dict[str, Any] = {}
+    times: list[float] = []
+    parts: dict[str, list[float]] = {"project": [], "network": [], "knn": []}
+    held_scans = []
+    for seq in args.sequences:
+        pf = Path(poses_dir) / f"{seq}.txt"
+        if not pf.is_file():
+            raise DataError(f"{pf}: pose file not found; pass --poses-dir or other --sequences")
+        ds = SyntheticDataset(poses_file=pf, seed=simulation_seed(seed, seq), sequence=seq, config=cfg.simulation)
+        n = len(ds)
+        frames = np.linspace(3, n - 1, max(1, args.frames_per_sequence)).round().astype(int)
+        cm_s = np.zeros_like(cm)
+        for i in tqdm(frames, desc=f"held-out sim {seq}", unit="scan", disable=None):
+            s = ds.scan(int(i))
+            t0 = time.perf_counter()
+            c = evaluate(s.points, s.semantic_raw)
+            times.append(time.perf_counter() - t0)
+            for k, v in seg.last_timing_s.items():
+                parts[k].append(v)
+            cm_s += c
+            if len(held_scans) < 8:
+                held_scans.append(s.points)
+        cm += cm_s
+        per_seq[seq] = {k: v for k, v in _iou_report(cm_s, inst_names).items() if k in ("miou_instance", "miou_all")}
+        per_seq[seq]["frames"] = [int(f) for f in frames]
+    out["held_out_sim"] = _iou_report(cm, inst_names) | {"sequences": per_seq}
+    _print_iou(f"held-out simulated scans ({','.join(args.sequences)}, {len(times)} scans)", out["held_out_sim"], inst_names)
+    for seq, r in per_seq.items():
+        print(f"    seq {seq}: mIoU instance {r['miou_instance']:.3f}, all {r['miou_all']:.3f}")
+
+    # 2. real labelled frames
+    real = (args.real or default_real_dir()).resolve()
+    if (real / "INDEX.md").is_file():
+        cm_r = np.zeros_like(cm)
+        frames_used = []
+        per_frame = []
+        for seq, fi, scan_rel, lab_rel in _REAL_FRAMES:
+            bp, lp = real / scan_rel, real / lab_rel
+            if not (bp.is_file() and lp.is_file()):
+                continue
+            pts = read_bin(bp)
+            lab = read_label(lp, n_points=pts.shape[0])
+            c = evaluate(pts, lab & 0xFFFF)
+            cm_r += c
+            frames_used.append(f"{seq}/{fi:06d}")
+            per_frame.append({"frame": f"{seq}/{fi:06d}", "accuracy": float(np.trace(c) / max(c.sum(), 1))})
+        out["real"] = _iou_report(cm_r, inst_names) | {"frames": frames_used, "per_frame": per_frame}
+        _print_iou(f"real SemanticKITTI frames ({len(frames_used)}: {', '.join(frames_used)})", out["real"], inst_names)
+    else:
+        out["real"] = None
+        print(f"\nreal frames: skipped ({real} not found)")
+
+    # 3. speed
+    out["ms_per_scan_median"] = float(np.median(times) * 1000)
+    out["ms_per_scan_parts_median"] = {k: float(np.median(v) * 1000) for k, v in parts.items()}
+    old = seg.threads
+    seg.threads = 2
+    t2 = []
+    for _rep in range(2):
+        for pts in held_scans:
+            t0 = time.perf_counter()
+            seg.predict(pts)
+            t2.append(time.perf_counter() - t0)
+    seg.threads = old
+    out["ms_per_scan_median_2_threads"] = float(np.median(t2) * 1000)
+    print(f"\ntime per scan (median of {len(times)}): {out['ms_per_scan_median']:.1f} ms with {old} thread(s) "
+          f"(projection {out['ms_per_scan_parts_median']['project']:.1f}, network {out['ms_per_scan_parts_median']['network']:.1f}, "
+          f"kNN {out['ms_per_scan_parts_median']['knn']:.1f}); {out['ms_per_scan_median_2_threads']:.1f} ms with 2 threads")
+
+    # 4. pipeline with GT vs predicted labels
+    if not args.no_pipeline:
+        out["pipeline"] = _pipeline(args, cfg, seg, poses_dir, seed)
+    write_json(args.json, out)
+    return 0
+
+
+def _pipeline(args: argparse.Namespace, cfg: Any, seg: Any, poses_dir: Path, seed: int) -> dict[str, Any]:
+    import tempfile
+
+    from tqdm import tqdm
+
+    from sgm_odometry.datasets.predicted import PredictedLabelsDataset
+    from sgm_odometry.datasets.synthetic import SyntheticDataset
+    from sgm_odometry.evaluation.slam import slam_figures
+    from sgm_odometry.io.loops_csv import read_loops_csv
+    from sgm_odometry.runner import run_sequence
+    from sgm_odometry.segmentation.dataset import simulation_seed
+
+    seq = args.pipeline_sequence
+    pf = Path(poses_dir) / f"{seq}.txt"
+    base_out = args.out or Path(tempfile.mkdtemp(prefix="bench_segmentation_"))
+    res: dict[str, Any] = {"sequence": seq, "frames": args.pipeline_frames, "world_seed": simulation_seed(seed, seq)}
+    for name in ("ground_truth", "predicted"):
+        ds: Any = SyntheticDataset(poses_file=pf, frames=args.pipeline_frames, seed=simulation_seed(seed, seq),
+                                   sequence=seq, config=cfg.simulation)
+        if name == "predicted":
+            ds = PredictedLabelsDataset(ds, seg)
+        with tqdm(total=len(ds), unit="scan", desc=f"pipeline, {name} labels", disable=None) as bar:
+            s = run_sequence(ds, cfg, base_out / name, progress=lambda d, t, r: bar.update(1))
+        loops = read_loops_csv(s.run_dir / "loops.csv")
+        figs = slam_figures(ds.gt_poses_lidar(), ds.calib, s.frame_indices, s.odometry_poses_lidar,
+                            s.optimised_poses_lidar, loops)
+        figs = {k: v for k, v in figs.items() if k != "plots"}
+        figs.update({"fallback_frames": s.fallback_frames, "per_frame_ms_median": s.per_frame_ms_median,
+                     "run_dir": str(s.run_dir)})
+        res[name] = figs
+    g, p = res["ground_truth"], res["predicted"]
+    res["t_err_ratio"] = (p["t_err_pct"] / g["t_err_pct"]) if g.get("t_err_pct") and p.get("t_err_pct") is not None else None
+    print(f"\npipeline on simulated {seq}, {args.pipeline_frames} frames:")
+    print(f"  {'labels':<13} {'t_err %':>8} {'r_err/100m':>10} {'ATE m':>7} {'ATE odo m':>9} {'loops':>6} {'false':>6} {'fallback':>8}")
+    for name in ("ground_truth", "predicted"):
+        r = res[name]
+
+        def f(v: Any, fmt: str) -> str:
+            return "-" if v is None else format(v, fmt)
+
+        print(f"  {name:<13} {f(r.get('t_err_pct'), '8.3f')} {f(r.get('r_err_deg_per_100m'), '10.3f')} "
+              f"{f(r.get('ate_se3_m'), '7.3f')} {f(r.get('ate_se3_m_odometry'), '9.3f')} {r.get('loops_accepted', 0):>6} "
+              f"{r.get('loops_false', 0):>6} {r.get('fallback_frames', 0):>8}")
+    if res["t_err_ratio"] is not None:
+        print(f"  t_err predicted / GT labels: {res['t_err_ratio']:.2f} (target <= 1.2)")
+    return res
