@@ -8,8 +8,8 @@
    simulator's labels, points labelled 0 (unlabelled, beyond 50 m) left out, as SemanticKITTI does.
 2. The labelled real SemanticKITTI frames in ``../shared/data/real`` (seq 07 frames 0-3; seq 00 frames 0-2, 52,
    4501): the same IoU. The network never saw real data, so this measures the simulation gap.
-3. Time per scan (projection + network + kNN), median, with ``segmentation.inference_threads`` threads, and with
-   2 threads.
+3. Time per scan (projection + network + kNN), median wall time and thread CPU time (robust to other processes
+   on a busy machine), with ``segmentation.inference_threads`` threads, and the wall time with 2 threads.
 4. The pipeline (``runner.run_sequence``) twice on the same simulated sequence, ground-truth vs predicted labels:
    t_err, r_err, ATE, loops accepted / false.
 
@@ -126,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
     cm = np.zeros((20, 20), dtype=np.int64)
     per_seq: dict[str, Any] = {}
     times: list[float] = []
+    cpu_times: list[float] = []
     parts: dict[str, list[float]] = {"project": [], "network": [], "knn": []}
     held_scans = []
     for seq in args.sequences:
@@ -138,9 +139,10 @@ def run(args: argparse.Namespace) -> int:
         cm_s = np.zeros_like(cm)
         for i in tqdm(frames, desc=f"held-out sim {seq}", unit="scan", disable=None):
             s = ds.scan(int(i))
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             c = evaluate(s.points, s.semantic_raw)
             times.append(time.perf_counter() - t0)
+            cpu_times.append(time.thread_time() - c0)
             for k, v in seg.last_timing_s.items():
                 parts[k].append(v)
             cm_s += c
@@ -178,6 +180,7 @@ def run(args: argparse.Namespace) -> int:
 
     # 3. speed
     out["ms_per_scan_median"] = float(np.median(times) * 1000)
+    out["cpu_ms_per_scan_median"] = float(np.median(cpu_times) * 1000)  # this thread's CPU time: robust to a busy machine
     out["ms_per_scan_parts_median"] = {k: float(np.median(v) * 1000) for k, v in parts.items()}
     old = seg.threads
     seg.threads = 2
@@ -189,7 +192,8 @@ def run(args: argparse.Namespace) -> int:
             t2.append(time.perf_counter() - t0)
     seg.threads = old
     out["ms_per_scan_median_2_threads"] = float(np.median(t2) * 1000)
-    print(f"\ntime per scan (median of {len(times)}): {out['ms_per_scan_median']:.1f} ms with {old} thread(s) "
+    print(f"\ntime per scan (median of {len(times)}): {out['ms_per_scan_median']:.1f} ms wall "
+          f"({out['cpu_ms_per_scan_median']:.1f} ms CPU of this thread) with {old} thread(s) "
           f"(projection {out['ms_per_scan_parts_median']['project']:.1f}, network {out['ms_per_scan_parts_median']['network']:.1f}, "
           f"kNN {out['ms_per_scan_parts_median']['knn']:.1f}); {out['ms_per_scan_median_2_threads']:.1f} ms with 2 threads")
 
@@ -238,7 +242,7 @@ def _pipeline(args: argparse.Namespace, cfg: Any, seg: Any, poses_dir: Path, see
         r = res[name]
 
         def f(v: Any, fmt: str) -> str:
-            return "-" if v is None else format(v, fmt)
+            return "-".rjust(int(fmt.split(".")[0])) if v is None else format(v, fmt)
 
         print(f"  {name:<13} {f(r.get('t_err_pct'), '8.3f')} {f(r.get('r_err_deg_per_100m'), '10.3f')} "
               f"{f(r.get('ate_se3_m'), '7.3f')} {f(r.get('ate_se3_m_odometry'), '9.3f')} {r.get('loops_accepted', 0):>6} "

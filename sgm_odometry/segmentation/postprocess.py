@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 
 
@@ -56,42 +55,45 @@ def knn_labels(range_image: NDArray[np.floating], label_image: NDArray[np.intege
     if p.window % 2 != 1 or p.window < 1:
         raise ValueError("window must be a positive odd number")
     h, w = range_image.shape
-    rows_t = torch.as_tensor(np.asarray(rows, dtype=np.int64))
-    cols_t = torch.as_tensor(np.asarray(cols, dtype=np.int64))
-    lab_img = torch.as_tensor(np.asarray(label_image, dtype=np.int64))
-    own = lab_img[rows_t, cols_t]
-    if rows_t.numel() == 0:
-        return own.numpy()
-    r_img = torch.as_tensor(np.asarray(range_image, dtype=np.float32))
-    pt_r = torch.as_tensor(np.asarray(ranges_m, dtype=np.float32))
+    r_img = np.asarray(range_image, dtype=np.float32)
+    lab_img = np.asarray(label_image, dtype=np.int64)
+    flat = np.asarray(rows, dtype=np.int64) * w + np.asarray(cols, dtype=np.int64)
+    own = lab_img.reshape(-1)[flat]
+    if flat.size == 0:
+        return own
+    pt_r = np.asarray(ranges_m, dtype=np.float32)
     if p.all_points:
-        todo = torch.arange(rows_t.numel())
+        todo = np.arange(flat.size)
     else:
-        todo = torch.nonzero((pt_r - r_img[rows_t, cols_t]).abs() > p.cutoff_m, as_tuple=False).squeeze(1)
-        if todo.numel() == 0:
-            return own.numpy()
-    r_img = torch.where(r_img > 0, r_img, torch.full_like(r_img, float("inf")))
+        todo = np.flatnonzero(np.abs(pt_r - r_img.reshape(-1)[flat]) > np.float32(p.cutoff_m))
+        if todo.size == 0:
+            return own
     half = p.window // 2
-    # pad rows with empty pixels, wrap columns around the azimuth
-    padded = torch.nn.functional.pad(r_img[None, None], (half, half, 0, 0), mode="circular")[0, 0]
-    padded = torch.nn.functional.pad(padded, (0, 0, half, half), value=float("inf"))
-    lab_pad = torch.nn.functional.pad(lab_img[None, None].float(), (half, half, 0, 0), mode="circular")[0, 0]
-    lab_pad = torch.nn.functional.pad(lab_pad, (0, 0, half, half), value=0.0).long()
+    # pad rows with empty pixels (range inf), wrap columns around the azimuth
+    r_pad = np.where(r_img > 0, r_img, np.float32(np.inf))
+    r_pad = np.pad(np.concatenate([r_pad[:, w - half:], r_pad, r_pad[:, :half]], axis=1), ((half, half), (0, 0)),
+                   constant_values=np.inf)
+    l_pad = np.pad(np.concatenate([lab_img[:, w - half:], lab_img, lab_img[:, :half]], axis=1), ((half, half), (0, 0)))
     wp = w + 2 * half
-    dr, dc = torch.meshgrid(torch.arange(p.window), torch.arange(p.window), indexing="ij")
-    offs = (dr * wp + dc).reshape(-1)  # (S*S,)
-    base = rows_t[todo] * wp + cols_t[todo]  # top-left of each point's window in the padded image
-    idx = base[:, None] + offs[None, :]  # (M, S*S)
-    nb_r = padded.reshape(-1)[idx]
-    dist = (nb_r - pt_r[todo][:, None]).abs()
+    dr, dc = np.meshgrid(np.arange(p.window), np.arange(p.window), indexing="ij")
+    offs = (dr * wp + dc).reshape(-1)  # (S*S,) offsets from the window's top-left corner
+    rr = np.asarray(rows, dtype=np.int64)[todo]
+    cc = np.asarray(cols, dtype=np.int64)[todo]
+    idx = (rr * wp + cc)[:, None] + offs[None, :]  # (M, S*S): top-left of the window is (row, col) when padded
+    dist = np.abs(r_pad.reshape(-1)[idx] - pt_r[todo][:, None])
     k = min(p.k, dist.shape[1])
-    d_k, j_k = torch.topk(dist, k, dim=1, largest=False, sorted=False)
-    lab_k = lab_pad.reshape(-1)[torch.gather(idx, 1, j_k)]
-    vote = (d_k <= p.cutoff_m).float()
-    counts = torch.zeros(todo.numel(), n_classes)
-    counts.scatter_add_(1, lab_k, vote)
-    best = counts.argmax(dim=1)
-    has = counts.sum(dim=1) > 0
-    out = own.clone()
-    out[todo] = torch.where(has, best, own[todo])
-    return out.numpy()
+    if k < dist.shape[1]:
+        j_k = np.argpartition(dist, k - 1, axis=1)[:, :k]
+        d_k = np.take_along_axis(dist, j_k, axis=1)
+        lab_k = l_pad.reshape(-1)[np.take_along_axis(idx, j_k, axis=1)]
+    else:
+        d_k, lab_k = dist, l_pad.reshape(-1)[idx]
+    vote = (d_k <= np.float32(p.cutoff_m)).astype(np.float32)
+    m = todo.size
+    counts = np.bincount((np.arange(m)[:, None] * n_classes + lab_k).reshape(-1), weights=vote.reshape(-1),
+                         minlength=m * n_classes).reshape(m, n_classes)
+    best = counts.argmax(axis=1)
+    has = counts.sum(axis=1) > 0
+    out = own.copy()
+    out[todo] = np.where(has, best, own[todo])
+    return out

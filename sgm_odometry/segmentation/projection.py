@@ -67,10 +67,11 @@ def pixel_coordinates(points: NDArray[np.floating], params: ProjectionParams) ->
     fov = np.float32(np.deg2rad(params.fov_up_deg)) - down
     yaw = np.arctan2(y, x)
     pitch = np.arcsin(np.clip(z / np.maximum(r, np.float32(1e-6)), np.float32(-1.0), np.float32(1.0)))
-    u = (np.float32(0.5 * params.width) - yaw * np.float32(0.5 * params.width / np.pi))
+    u = np.float32(0.5 * params.width) - yaw * np.float32(0.5 * params.width / np.pi)
     v = (np.float32(1.0) - (pitch - down) / fov) * np.float32(params.height)
-    cols = np.clip(u.astype(np.int64), 0, params.width - 1)  # u >= 0: truncation is floor
-    rows = np.clip(np.floor(v).astype(np.int64), 0, params.height - 1)
+    # truncation of the non-negative values is floor; int32 min/max is much cheaper than np.clip on int64
+    cols = np.minimum(np.maximum(u, np.float32(0.0)).astype(np.int32), params.width - 1).astype(np.int64)
+    rows = np.minimum(np.maximum(v, np.float32(0.0)).astype(np.int32), params.height - 1).astype(np.int64)
     return rows, cols, r
 
 

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from sgm_odometry.errors import ModelError
 from sgm_odometry.labelmap import semantic_kitti
-from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec
+from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec, fuse_batchnorm
 from sgm_odometry.segmentation.postprocess import KnnParams, knn_labels
 from sgm_odometry.segmentation.projection import ProjectionParams, RangeImage, project
 
@@ -112,7 +112,7 @@ class Segmenter:
     """Range-image segmentation of one scan at a time.
 
     Args:
-        model: the network (eval mode).
+        model: the network (a BatchNorm-folded copy is used; ``model`` itself is left as it is).
         projection: range-image geometry the network was trained with.
         channel_mean, channel_std: (5,) input normalisation.
         knn: back-projection clean-up settings.
@@ -121,7 +121,7 @@ class Segmenter:
 
     def __init__(self, model: RangeSegNet, projection: ProjectionParams, channel_mean: NDArray[np.floating],
                  channel_std: NDArray[np.floating], knn: KnnParams | None = None, threads: int = 1) -> None:
-        self.model = model.eval().to(memory_format=torch.channels_last)
+        self.model = fuse_batchnorm(model).to(memory_format=torch.channels_last)
         self.projection = projection
         self.mean = np.asarray(channel_mean, dtype=np.float32)
         self.std = np.asarray(channel_std, dtype=np.float32)

@@ -119,3 +119,21 @@ def test_predicted_labels_dataset_replaces_labels(tiny_weights: Path) -> None:
     assert s1.has_labels and s1.semantic_raw.shape == (100,)
     assert len(ds.predict_seconds) == 2 and ds.has_labels and ds.sequence == "42"
     assert ds.gt_poses_lidar().shape == (2, 4, 4) and ds.gt_poses_camera() == "passed through"
+
+
+def test_fused_batchnorm_gives_the_same_logits() -> None:
+    from sgm_odometry.segmentation.model import fuse_batchnorm
+
+    torch.manual_seed(0)
+    m = RangeSegNet(SegNetSpec(widths=(4, 8, 8), blocks=(1, 1), stem_stride_w=2))
+    m.train()
+    with torch.no_grad():  # give the BN layers non-trivial running statistics
+        for _ in range(3):
+            m(torch.randn(2, 6, 16, 64) * 3 + 1)
+    m.eval()
+    x = torch.randn(1, 6, 16, 64)
+    f = fuse_batchnorm(m)
+    assert not any(isinstance(k, torch.nn.BatchNorm2d) for k in f.modules())
+    assert any(isinstance(k, torch.nn.BatchNorm2d) for k in m.modules())
+    with torch.no_grad():
+        torch.testing.assert_close(f(x), m(x), atol=1e-4, rtol=1e-4)
