@@ -133,6 +133,7 @@ frontend:
   max_coarse_fine_translation_m: 1.0
   max_coarse_fine_rotation_deg: 3.0
   seeded_icp_max_iterations: null
+  prefetch_worker: true
 backend:
   odometry_sigma_rot_rad: 0.002
   odometry_sigma_trans_m: 0.02

@@ -196,6 +196,9 @@ class FrontendConfig(_Strict):
     seeded_icp_max_iterations: int | None = Field(
         None, ge=1, description="ICP seeded by the instance estimate stops after this many iterations (null: odometry.kiss_icp.max_iterations)"
     )
+    prefetch_worker: bool = Field(
+        True, description="run scan loading + instances + matching in a worker process ahead of registration (runs of >= 50 frames; same results)"
+    )
 
 
 class BackendConfig(_Strict):

@@ -41,7 +41,11 @@ PATH_KISS = "kiss_icp"
 
 
 class InstanceMatcher(Protocol):
-    """Anything that matches instance sets: ``pairs`` rows are (index in x, index in y)."""
+    """Anything that matches instance sets: ``pairs`` rows are (index in x, index in y).
+
+    A matcher that also has ``encode_scene(instances, graph)`` and ``match_encoded(enc_x, enc_y)`` (DeepSGM)
+    gets each scan encoded once: the previous scan's encoding is reused for the next match.
+    """
 
     def match(self, inst_x: Instances, graph_x: InstanceGraph, inst_y: Instances, graph_y: InstanceGraph) -> Matches:
         ...
@@ -116,6 +120,9 @@ class _Timer:
         self.ms: dict[str, float] = {}
         self._t = time.perf_counter()
 
+    def restart(self) -> None:
+        self._t = time.perf_counter()
+
     def lap(self, name: str) -> None:
         now = time.perf_counter()
         self.ms[name] = self.ms.get(name, 0.0) + (now - self._t) * 1e3
@@ -124,6 +131,107 @@ class _Timer:
 
 def _rot_deg(T: NDArray[np.float64]) -> float:
     return float(np.degrees(rotation_angle_rad(T[:3, :3])))
+
+
+@dataclass(frozen=True)
+class FrontendFrame:
+    """Front-end work on one scan (``extract`` + ``match`` + coarse SVD): depends only on the scan and the
+    previous scan's instances, never on poses, so it can run ahead of registration (another process).
+
+    ``T_prev_curr`` maps the current scan's LiDAR points into the previous scan's frame (None with ``reason``).
+    ``times_ms`` holds ``instances`` and ``match`` [ms] as measured where the work ran.
+    """
+
+    frame_index: int
+    prev_frame_index: int | None
+    instances: Instances
+    graph: InstanceGraph
+    T_prev_curr: NDArray[np.float64] | None
+    reason: str
+    n_matches: int
+    n_inliers: int
+    matches: Matches | None
+    times_ms: dict[str, float]
+
+
+class Frontend:
+    """Instance extraction, matching against the previous scan and robust SVD (steps 1-2 of the module docstring).
+
+    Holds the previous scan's instances; call it on the scans in order.
+
+    Args:
+        config: resolved configuration (``semantics``, ``frontend``, ``registration.coarse``).
+        matcher: instance matcher (None: every frame reports "no matcher").
+    """
+
+    def __init__(self, config: Config, matcher: InstanceMatcher | None = None) -> None:
+        self.config = config
+        self.matcher = matcher if config.frontend.use_matcher else None
+        self._prev: tuple[int, Instances, InstanceGraph] | None = None
+        self._encoded: tuple[Instances, Any] | None = None  # (instances, matcher encoding) of the latest scan
+
+    def reset(self, prev: tuple[int, Instances, InstanceGraph] | None) -> None:
+        """Continue after ``prev`` = (frame index, instances, graph) of the last processed scan (None: none)."""
+        self._prev = prev
+
+    def _encode(self, inst: Instances, graph: InstanceGraph) -> Any:
+        if self._encoded is not None and self._encoded[0] is inst:
+            return self._encoded[1]
+        enc = self.matcher.encode_scene(inst, graph)  # type: ignore[union-attr]
+        self._encoded = (inst, enc)
+        return enc
+
+    def _match(self, inst: Instances, graph: InstanceGraph, prev_inst: Instances, prev_graph: InstanceGraph) -> Matches:
+        m = self.matcher
+        assert m is not None
+        if not (hasattr(m, "encode_scene") and hasattr(m, "match_encoded")):
+            return m.match(inst, graph, prev_inst, prev_graph)
+        enc_prev = self._encode(prev_inst, prev_graph)  # cached when the previous scan was matched too
+        enc = self._encode(inst, graph)
+        return m.match_encoded(enc, enc_prev)  # type: ignore[attr-defined]
+
+    def extract(self, scan: Scan) -> tuple[Instances, InstanceGraph]:
+        from sgm_odometry.semantics import build_graph, extract_instances
+
+        cfg = self.config.semantics
+        if not scan.has_labels:
+            inst = Instances.empty(tuple(cfg.classes), cfg.fps_points, scan.frame_index)
+        else:
+            inst = extract_instances(scan, cfg)
+        return inst, build_graph(inst, cfg.graph_knn)
+
+    def _coarse(
+        self, inst: Instances, graph: InstanceGraph
+    ) -> tuple[NDArray[np.float64] | None, str, int, int, Matches | None]:
+        fe = self.config.frontend
+        if self._prev is None:
+            return None, "first frame", 0, 0, None
+        if self.matcher is None:
+            return None, "no matcher", 0, 0, None
+        _, prev_inst, prev_graph = self._prev
+        if len(inst) < fe.min_instances or len(prev_inst) < fe.min_instances:
+            return None, f"too few instances ({len(prev_inst)} -> {len(inst)})", 0, 0, None
+        from sgm_odometry.registration.coarse import register_instances
+
+        matches = self._match(inst, graph, prev_inst, prev_graph)
+        if len(matches) < fe.min_matches:
+            return None, f"too few matches ({len(matches)})", len(matches), 0, matches
+        coarse = register_instances(inst, prev_inst, matches, self.config.registration.coarse)
+        if not coarse.success:
+            return None, f"coarse failed: {coarse.reason}", len(matches), coarse.n_inliers, matches
+        return coarse.T_target_source, "", len(matches), coarse.n_inliers, matches
+
+    def __call__(self, scan: Scan) -> FrontendFrame:
+        timer = _Timer()
+        inst, graph = self.extract(scan)
+        timer.lap("instances")
+        T, reason, n_matches, n_inliers, matches = self._coarse(inst, graph)
+        timer.lap("match")
+        prev_index = None if self._prev is None else self._prev[0]
+        self._prev = (scan.frame_index, inst, graph)
+        return FrontendFrame(
+            scan.frame_index, prev_index, inst, graph, T, reason, n_matches, n_inliers, matches, dict(timer.ms)
+        )
 
 
 class SlamPipeline:
@@ -147,6 +255,7 @@ class SlamPipeline:
     ) -> None:
         self.config = config
         self.matcher = matcher if config.frontend.use_matcher else None
+        self.frontend = Frontend(config, matcher)
         self.loop_closer = loop_closer
         self._graph_factory = pose_graph_factory
         self.logger = logger
@@ -182,57 +291,45 @@ class SlamPipeline:
             for k in range(1, len(frames)):
                 self._add_odometry_edge(int(frames[k - 1]), int(frames[k]), poses[k - 1], poses[k])
         last = scans(int(frames[-1]))
-        inst, graph = self._extract(last)
+        inst, graph = self.frontend.extract(last)
+        self.frontend.reset((int(frames[-1]), inst, graph))
         self._prev = (int(frames[-1]), inst, graph, poses[-1])
 
     # ------------------------------------------------------------------ verbs
-    def _extract(self, scan: Scan) -> tuple[Instances, InstanceGraph]:
-        from sgm_odometry.semantics import build_graph, extract_instances
+    def process(self, scan: Scan, front: FrontendFrame | None = None) -> FrameResult:
+        """Register one scan, update the map, keyframes, loops and the pose graph.
 
-        cfg = self.config.semantics
-        if not scan.has_labels:
-            inst = Instances.empty(tuple(cfg.classes), cfg.fps_points, scan.frame_index)
-        else:
-            inst = extract_instances(scan, cfg)
-        return inst, build_graph(inst, cfg.graph_knn)
-
-    def _coarse(
-        self, inst: Instances, graph: InstanceGraph
-    ) -> tuple[NDArray[np.float64] | None, str, int, int, Matches | None]:
-        """Instance-based ``T_prev_curr`` or None with the reason; also (n_matches, n_inliers, matches)."""
-        fe = self.config.frontend
-        if self._prev is None:
-            return None, "first frame", 0, 0, None
-        if self.matcher is None:
-            return None, "no matcher", 0, 0, None
-        _, prev_inst, prev_graph, _ = self._prev
-        if len(inst) < fe.min_instances or len(prev_inst) < fe.min_instances:
-            return None, f"too few instances ({len(prev_inst)} -> {len(inst)})", 0, 0, None
-        from sgm_odometry.registration.coarse import register_instances
-
-        matches = self.matcher.match(inst, graph, prev_inst, prev_graph)
-        if len(matches) < fe.min_matches:
-            return None, f"too few matches ({len(matches)})", len(matches), 0, matches
-        coarse = register_instances(inst, prev_inst, matches, self.config.registration.coarse)
-        if not coarse.success:
-            return None, f"coarse failed: {coarse.reason}", len(matches), coarse.n_inliers, matches
-        return coarse.T_target_source, "", len(matches), coarse.n_inliers, matches
-
-    def process(self, scan: Scan) -> FrameResult:
-        """Register one scan, update the map, keyframes, loops and the pose graph."""
+        ``front``: this scan's front-end result when it was computed elsewhere (a prefetching worker that
+        ran :class:`Frontend` over the same scans in order); default: computed here.
+        """
         timer = _Timer()
-        inst, graph = self._extract(scan)
-        timer.lap("instances")
-        T_prev_curr, reason, n_matches, n_inliers, matches = self._coarse(inst, graph)
-        timer.lap("match")
+        if front is None:
+            front = self.frontend(scan)
+            timer.ms.update(front.times_ms)
+            timer.restart()
+            concurrent: tuple[str, ...] = ()
+        else:
+            if front.frame_index != scan.frame_index:
+                raise ValueError(f"front-end result of frame {front.frame_index} given for scan {scan.frame_index}")
+            timer.ms.update(front.times_ms)
+            concurrent = tuple(front.times_ms)  # ran in parallel: not part of this frame's critical path
+        inst, graph, matches = front.instances, front.graph, front.matches
+        T_prev_curr, reason, n_matches, n_inliers = front.T_prev_curr, front.reason, front.n_matches, front.n_inliers
+        prev_index = None if self._prev is None else self._prev[0]
+        if T_prev_curr is not None and front.prev_frame_index != prev_index:
+            # the front end matched against another scan than the pipeline registered last (a scan that only
+            # one side could read): its relative motion does not apply here
+            T_prev_curr, reason = None, f"front end matched against frame {front.prev_frame_index}, not {prev_index}"
+        if concurrent:  # keep the in-process front end in step, so it can take over at any frame
+            self.frontend.reset((front.frame_index, inst, graph))
         self._ensure_components(None)
         assert self._kiss is not None
         path = PATH_KISS
         if T_prev_curr is not None and self._prev is not None:
             T_init = self._prev[3] @ T_prev_curr
-            est = self._kiss.estimate(scan.points, initial_guess=T_init)
-            dev = se3_inverse(T_init) @ est.T_world_lidar
             fe = self.config.frontend
+            est = self._kiss.estimate(scan.points, initial_guess=T_init, max_iterations=fe.seeded_icp_max_iterations)
+            dev = se3_inverse(T_init) @ est.T_world_lidar
             dt, dr = float(np.linalg.norm(dev[:3, 3])), _rot_deg(dev)
             if dt <= fe.max_coarse_fine_translation_m and dr <= fe.max_coarse_fine_rotation_deg:
                 path = PATH_DEEPSGM
@@ -255,7 +352,7 @@ class SlamPipeline:
         prev = self._prev
         self._prev = (scan.frame_index, inst, graph, T_world_lidar)
         times = dict(timer.ms)
-        times["total"] = sum(times.values())
+        times["total"] = sum(v for k, v in times.items() if k not in concurrent)
         return FrameResult(
             frame_index=scan.frame_index,
             T_world_lidar=T_world_lidar,

@@ -95,6 +95,112 @@ def make_pose_graph(config: Config) -> Callable[[], Any]:
     return factory
 
 
+PREFETCH_MIN_FRAMES = 50  # shorter runs stay in process: the worker's start-up (imports, weights) costs seconds
+
+
+def _frontend_worker(dataset: Dataset, frames: list[int], config: Config, warmup: int | None, out_q: Any, stop: Any) -> None:
+    """Worker process: runs :class:`~sgm_odometry.pipeline.Frontend` over ``frames`` in order and puts
+    ``(frame, FrontendFrame | None, error message | None)`` on ``out_q``, then ``None``; on a crash
+    ``("crash", None, traceback)``. ``warmup``: a frame processed first (not sent) so that matching continues
+    from it (resume)."""
+    import signal
+    import traceback
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    try:
+        from sgm_odometry.pipeline import Frontend
+
+        frontend = Frontend(config, make_matcher(config))
+        if warmup is not None:
+            scan = dataset.scan(warmup)
+            inst, graph = frontend.extract(scan)
+            frontend.reset((int(warmup), inst, graph))
+        for frame in frames:
+            if stop.is_set():
+                break
+            try:
+                scan = dataset.scan(frame)
+            except DataError as err:
+                out_q.put((frame, None, str(err)))
+                continue
+            out_q.put((frame, frontend(scan), None))
+        out_q.put(None)
+    except BaseException:  # noqa: BLE001 - reported to the main process, which raises
+        out_q.put(("crash", None, traceback.format_exc()))
+
+
+class FrontendPrefetch:
+    """Runs the pipeline's front end (scan loading, instance extraction, matching, SVD) in a worker process,
+    up to ``depth`` frames ahead of registration: the main process spends its time in KISS-ICP (which holds the
+    GIL, so a thread would not overlap), loop closure and the pose graph. Results are identical to the
+    in-process front end (same code on the same scans in the same order).
+
+    Args:
+        dataset: picklable dataset (sent to the worker).
+        frames: frame indices in processing order.
+        config: resolved configuration.
+        warmup: frame processed before ``frames`` so that matching continues from it (resume), or None.
+        depth: frames the worker may run ahead.
+    """
+
+    def __init__(self, dataset: Dataset, frames: list[int], config: Config, warmup: int | None = None, depth: int = 4) -> None:
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")  # never fork a process that holds torch/TBB thread pools
+        self._q = ctx.Queue(maxsize=depth)
+        self._stop = ctx.Event()
+        self._proc = ctx.Process(
+            target=_frontend_worker, args=(dataset, list(frames), config, warmup, self._q, self._stop), daemon=True
+        )
+        self._proc.start()
+        self._done = False
+
+    def get(self, frame: int):  # -> FrontendFrame
+        """The front-end result of ``frame`` (the next one in order).
+
+        Raises:
+            DataError: the worker could not read the scan (the caller skips the frame, as in process).
+            RunError: the worker crashed or sent another frame.
+        """
+        import queue
+
+        while True:
+            try:
+                item = self._q.get(timeout=5.0)
+                break
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    raise RunError(f"front-end worker exited (code {self._proc.exitcode}) before frame {frame:06d}") from None
+        if item is None:
+            self._done = True
+            raise RunError(f"front-end worker finished before frame {frame:06d}")
+        got, front, err = item
+        if got == "crash":
+            self._done = True
+            raise RunError(f"front-end worker failed:\n{err}")
+        if got != frame:
+            raise RunError(f"front-end worker sent frame {got}, expected {frame:06d}")
+        if front is None:
+            raise DataError(str(err))
+        return front
+
+    def close(self) -> None:
+        """Stop the worker (drains its queue so it can exit) and wait for it."""
+        import queue
+
+        self._stop.set()
+        deadline = time.perf_counter() + 10.0
+        while self._proc.is_alive() and time.perf_counter() < deadline:
+            try:
+                self._q.get(timeout=0.2)
+            except queue.Empty:
+                pass
+        if self._proc.is_alive():
+            self._proc.terminate()
+        self._proc.join(timeout=5.0)
+        self._q.close()
+
+
 def _check_config_for_resume(run_dir: Path, config: Config) -> None:
     stored = load_config(run_dir / "config.yaml")
     if stored != config:
@@ -153,9 +259,16 @@ def run_sequence(
         positions = {int(f): p[:3, 3].copy() for f, p in zip(state.frame_indices, state.poses_lidar)}
     t0 = time.perf_counter()
     interrupted = False
+    prefetch: FrontendPrefetch | None = None
+    if config.frontend.prefetch_worker and len(todo) >= PREFETCH_MIN_FRAMES:
+        warmup = int(state.frame_indices[-1]) if state is not None and len(state.frame_indices) else None
+        prefetch = FrontendPrefetch(dataset, todo, config, warmup=warmup)
     try:
         for k, frame in enumerate(todo):
+            t_wait = time.perf_counter()
             try:
+                front = prefetch.get(frame) if prefetch is not None else None
+                t_load = time.perf_counter()
                 scan = dataset.scan(frame)
             except DataError as err:
                 log.warning("frame %06d skipped: %s", frame, err)
@@ -163,8 +276,15 @@ def run_sequence(
                 if progress:
                     progress(k + 1, len(todo), None)
                 continue
-            res = pipeline.process(scan)
-            writer.write_frame(frame, res.T_world_lidar, res.stats_row(scan.timestamp_s))
+            load_ms = (time.perf_counter() - t_load) * 1e3
+            res = pipeline.process(scan, front)
+            if front is not None:  # time blocked on the worker is part of this frame's critical path
+                wait_ms = (t_load - t_wait) * 1e3
+                res.times_ms["wait"] = wait_ms
+                res.times_ms["total"] = res.times_ms.get("total", 0.0) + wait_ms
+            row = res.stats_row(scan.timestamp_s)
+            row["t_load_ms"] = load_ms
+            writer.write_frame(frame, res.T_world_lidar, row)
             for d in res.loops:
                 writer.loops.write(
                     LoopRecord(d.query_frame, d.match_frame, d.accepted, d.score, d.n_matches, d.reason, d.T_match_query)
@@ -184,6 +304,9 @@ def run_sequence(
     except KeyboardInterrupt:
         interrupted = True
         log.warning("interrupted: partial output in %s is valid; continue with --resume", run_dir)
+    finally:
+        if prefetch is not None:
+            prefetch.close()
     wall = time.perf_counter() - t0
     opt = pipeline.optimised_trajectory(final=not interrupted)
     if opt is not None and len(opt[0]):

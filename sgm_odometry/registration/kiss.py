@@ -98,6 +98,7 @@ class KissOdometry:
             self._kiss.last_pose = np.asarray(T_world_lidar_initial, dtype=np.float64).copy()
         self._pending: KissEstimate | None = None
         self._n_frames = 0
+        self._registrations: dict[int, object] = {}
         self._correct_kitti = None
         if self.config.correct_kitti_scan:
             from kiss_icp.pybind import kiss_icp_pybind
@@ -162,7 +163,28 @@ class KissOdometry:
                     log.warning("KISS-ICP: per-point timestamps are constant or non-finite; deskew skipped")
         return xyz, ts
 
-    def _prepare(self, points, timestamps, run_icp: bool, initial_guess: Array | None = None) -> KissEstimate:
+    def _registration(self, max_iterations: int | None):
+        """KISS-ICP's own Registration, or one that stops after ``max_iterations`` (built once, cached)."""
+        k = self._kiss
+        if max_iterations is None or max_iterations >= k.config.registration.max_num_iterations:
+            return k.registration
+        reg = self._registrations.get(max_iterations)
+        if reg is None:
+            from kiss_icp.registration import Registration
+
+            r = k.config.registration
+            reg = Registration(int(max_iterations), r.convergence_criterion, r.max_num_threads)
+            self._registrations[max_iterations] = reg
+        return reg
+
+    def _prepare(
+        self,
+        points,
+        timestamps,
+        run_icp: bool,
+        initial_guess: Array | None = None,
+        max_iterations: int | None = None,
+    ) -> KissEstimate:
         k = self._kiss
         xyz, ts = self._frame(points, timestamps)
         pred = np.asarray(k.last_pose @ k.last_delta, dtype=np.float64)
@@ -183,7 +205,7 @@ class KissOdometry:
         registered = False
         if run_icp and source.shape[0] > 0:
             T = np.asarray(
-                k.registration.align_points_to_map(
+                self._registration(max_iterations).align_points_to_map(
                     points=source,
                     voxel_map=k.local_map,
                     initial_guess=guess,
@@ -200,6 +222,7 @@ class KissOdometry:
         points: NDArray[np.floating],
         timestamps: NDArray[np.floating] | None = None,
         initial_guess: Array | None = None,
+        max_iterations: int | None = None,
     ) -> KissEstimate:
         """KISS-ICP's estimate for a new scan without changing any state (a pending frame is committed first).
 
@@ -209,9 +232,11 @@ class KissOdometry:
             initial_guess: (4, 4) ``T_world_lidar`` to start scan-to-map ICP from (e.g. the previous pose times
                 an instance-based ``T_prev_curr``); default the constant-velocity prediction. The
                 correspondence threshold stays KISS-ICP's adaptive one.
+            max_iterations: stop ICP after this many Gauss-Newton iterations (default: KISS-ICP's
+                ``max_iterations``, i.e. run to its convergence criterion). Meant for a good initial guess.
         """
         self.flush()
-        return self._prepare(points, timestamps, run_icp=True, initial_guess=initial_guess)
+        return self._prepare(points, timestamps, run_icp=True, initial_guess=initial_guess, max_iterations=max_iterations)
 
     def commit(self, estimate: KissEstimate, T_world_lidar: Array | None = None) -> None:
         """Run KISS-ICP's update step for ``estimate`` at ``T_world_lidar`` (default: the estimate's own pose).

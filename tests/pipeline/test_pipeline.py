@@ -104,3 +104,42 @@ def test_resume_continues_interrupted_run(sim_root: Path, tmp_path: Path) -> Non
     d = np.linalg.norm(resumed.odometry_poses_lidar[:, :3, 3] - full.odometry_poses_lidar[:, :3, 3], axis=1)
     assert d.max() < 0.1, d
     assert len(_stats(resumed.run_dir)) == N_FRAMES
+
+
+def _prefetch_cfg(**frontend: object) -> Config:
+    return config_from_dict({"frontend": {"prefetch_worker": True, **frontend}})
+
+
+def test_prefetch_worker_gives_the_in_process_results(sim_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The front end in a worker process (scan loading, instances, matching, SVD ahead of registration) yields
+    the same poses, paths and counts as in process; a corrupt scan midway is skipped by both alike."""
+    import sgm_odometry.runner as runner
+
+    monkeypatch.setattr(runner, "PREFETCH_MIN_FRAMES", 0)
+    root = tmp_path / "data"
+    shutil.copytree(sim_root, root)
+    (root / "sequences/00/velodyne/000005.bin").write_bytes(b"\0" * 20)  # truncated
+    ds = KittiDataset(root, "00")
+    ref = run_sequence(ds, config_from_dict({"frontend": {"prefetch_worker": False}}), tmp_path / "ref")
+    got = run_sequence(ds, _prefetch_cfg(), tmp_path / "worker")
+    assert got.frames_skipped == ref.frames_skipped == 1
+    np.testing.assert_array_equal(got.frame_indices, ref.frame_indices)
+    np.testing.assert_allclose(got.odometry_poses_lidar, ref.odometry_poses_lidar, atol=1e-9)
+    keys = ("frame", "path", "reason", "n_instances", "n_matches", "n_inliers", "keyframe", "loops_accepted")
+    assert [[r[k] for k in keys] for r in _stats(got.run_dir)] == [[r[k] for k in keys] for r in _stats(ref.run_dir)]
+    assert sum(r["path"] == "deepsgm" for r in _stats(got.run_dir)) > 0
+    assert all(float(r["t_total_ms"]) > 0 and r["t_load_ms"] for r in _stats(got.run_dir))
+
+
+def test_prefetch_worker_resumes_from_the_last_frame(sim_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import sgm_odometry.runner as runner
+
+    monkeypatch.setattr(runner, "PREFETCH_MIN_FRAMES", 0)
+    ds = KittiDataset(sim_root, "00")
+    cfg = _prefetch_cfg(min_instances=5)
+    run_sequence(ds, cfg, tmp_path / "part", max_frames=8)
+    resumed = run_sequence(ds, cfg, tmp_path / "part", resume=True)
+    rows = _stats(resumed.run_dir)
+    assert resumed.frames == N_FRAMES and len(rows) == N_FRAMES
+    # the worker warmed up on frame 7, so frame 8 was matched against it like any other frame
+    assert rows[8]["reason"] != "first frame" and int(rows[8]["n_matches"]) > 0, rows[8]

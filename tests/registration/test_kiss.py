@@ -145,3 +145,22 @@ def test_initial_guess_rescues_a_motion_model_break(sequence):
     np.testing.assert_allclose(odo.T_world_lidar, est.T_world_lidar)
     with pytest.raises(RegistrationError):
         odo.estimate(scans[10], initial_guess=np.eye(3))
+
+
+def test_max_iterations_bounds_icp_and_default_equals_kiss(sequence):
+    """``estimate(max_iterations=k)`` stops early (a different, less converged pose from the same guess);
+    ``None`` or a bound at/above KISS-ICP's own gives exactly KISS-ICP's result."""
+    scans, gt = sequence
+    odo = KissOdometry(CFG)
+    for i in range(6):
+        odo.register(scans[i])
+    guess = gt[6] @ se3(yaw_deg=0.3, t=(0.25, -0.15, 0.0))
+    full = odo.estimate(scans[6], initial_guess=guess)
+    same = odo.estimate(scans[6], initial_guess=guess, max_iterations=CFG.max_iterations + 10)
+    np.testing.assert_array_equal(full.T_world_lidar, same.T_world_lidar)
+    one = odo.estimate(scans[6], initial_guess=guess, max_iterations=1)
+    assert _err(one.T_world_lidar, full.T_world_lidar)[0] > 1e-3  # one Gauss-Newton step is not converged
+    assert _err(one.T_world_lidar, guess)[0] > 1e-3  # ... but it did move from the guess
+    assert _err(full.T_world_lidar, gt[6])[0] < 0.05
+    again = odo.estimate(scans[6], initial_guess=guess, max_iterations=1)  # cached Registration, same result
+    np.testing.assert_array_equal(one.T_world_lidar, again.T_world_lidar)
