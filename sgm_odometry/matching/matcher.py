@@ -42,9 +42,22 @@ def resolve_weights_path(config: Config) -> Path:
     return Path(config.matching.weights_path) if config.matching.weights_path else SHIPPED_WEIGHTS
 
 
+#: architecture keys added after weights format 1 was fixed, with the value that gives the earlier network,
+#: and the keys that only matter otherwise: left out of the architecture while they hold it, so that older
+#: weights files (and their architecture hashes) stay valid
+_LATER_KEYS: dict[str, tuple[Any, tuple[str, ...]]] = {
+    "self_attention_geometry": ("none", ("distance_embedding_dim", "distance_embedding_max_m")),
+}
+
+
 def architecture_dict(cfg: MatchingConfig) -> dict[str, Any]:
     """The keys of ``cfg`` that define the network (everything but the runtime keys)."""
-    return {k: v for k, v in cfg.model_dump(mode="json").items() if k not in RUNTIME_KEYS}
+    out = {k: v for k, v in cfg.model_dump(mode="json").items() if k not in RUNTIME_KEYS}
+    for key, (legacy, dependent) in _LATER_KEYS.items():
+        if out.get(key) == legacy:
+            for k in (key, *dependent):
+                out.pop(k, None)
+    return out
 
 
 def architecture_hash(cfg: MatchingConfig, class_names: tuple[str, ...]) -> str:
@@ -249,7 +262,7 @@ class DeepSGMMatcher:
             return SceneEncoding(m, "non_finite_input", {}, None, self._token)
         batch = collate_instances([instances], [graph], device=self.device)
         with self._inference():
-            feats = self.model.encode_scenes(batch)
+            feats = self.model.scene_cache(batch)
         return SceneEncoding(m, "ok", feats, batch.mask, self._token)
 
     def match_encoded(self, enc_x: "SceneEncoding", enc_y: "SceneEncoding") -> Matches:
@@ -274,7 +287,7 @@ class DeepSGMMatcher:
                 return MatchResult(_empty(m, n), np.zeros((m + 1, n + 1)), enc.status)
         assert enc_x.mask is not None and enc_y.mask is not None
         with self._inference():
-            fx, fy = self.model.cross_features(enc_x.features, enc_x.mask, enc_y.features, enc_y.mask)
+            fx, fy = self.model.cached_features(enc_x.features, enc_x.mask, enc_y.features, enc_y.mask)
             log_p = self.model.log_assignment(fx, fy, enc_x.mask, enc_y.mask, fast_sinkhorn=True)[0]
         prob = torch.exp(log_p).double().cpu().numpy()
         matches = hard_matches(prob, self.cfg.match_threshold)
@@ -310,7 +323,8 @@ class SceneEncoding:
     Attributes:
         num_instances: M, the scan's instance count (rows/columns of the assignment it takes part in).
         status: ``ok``, ``too_few_instances`` or ``non_finite_input`` (then ``features`` is empty).
-        features: {kind: (1, M, d) tensor} after self-attention, on the matcher's device.
+        features: per-scene network state on the matcher's device (:meth:`DeepSGM.scene_cache`: features after
+            self-attention and their cross-attention projections).
         mask: (1, M) bool tensor (all True), None without features.
         token: identity of the matcher + weights that made it (encodings of different weights never mix).
     """

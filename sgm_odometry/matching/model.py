@@ -125,13 +125,18 @@ class LinearBNAct(nn.Module):
         return self._act(y, inplace=True)
 
 
-def gather_neighbors(x: Tensor, neighbors: Tensor) -> Tensor:
-    """x (B, L, C), neighbors (B, L, k) with -1 padding -> (B, L, k, C) neighbour features (0 for padding)."""
+def gather_neighbors(x: Tensor, neighbors: Tensor, padded: bool = True) -> Tensor:
+    """x (B, L, C), neighbors (B, L, k) with -1 padding -> (B, L, k, C) neighbour features (0 for padding).
+    ``padded=False`` promises that no index is -1 (skips the masking)."""
     bsz, length, k = neighbors.shape
     c = x.shape[-1]
+    if bsz == 1 and not padded:
+        return x.reshape(-1, c).index_select(0, neighbors.reshape(-1)).view(bsz, length, k, c)
     offset = torch.arange(bsz, device=neighbors.device)[:, None, None] * x.shape[1]
     flat = (neighbors.clamp_min(0) + offset).reshape(-1)
     out = x.reshape(-1, c).index_select(0, flat).view(bsz, length, k, c)  # much faster than gather on CPU
+    if not padded:
+        return out
     return out * (neighbors >= 0)[..., None].to(x.dtype)  # (x finite by construction; mul is faster than masked_fill)
 
 
@@ -152,7 +157,10 @@ class EdgeConvGCN(nn.Module):
         self.layers = nn.ModuleList(layers)
         self.aggregation = aggregation
 
-    def _aggregate(self, e: Tensor, edge_mask: Tensor) -> Tensor:
+    def _aggregate(self, e: Tensor, edge_mask: Tensor | None) -> Tensor:
+        """Aggregate edge features (B, L, k, C) over k; ``edge_mask`` None: every edge is real."""
+        if edge_mask is None:
+            return e.sum(2) if self.aggregation == "sum" else e.amax(2)
         m = edge_mask[..., None]
         if self.aggregation == "sum":
             return e.masked_fill(~m, 0.0).sum(2)
@@ -165,7 +173,7 @@ class EdgeConvGCN(nn.Module):
         huge = torch.finfo(dtype).max / 4
         return ((~edge_mask).to(dtype) * (sign * huge))[..., None]
 
-    def _edge_layer(self, layer: LinearBNAct, h: Tensor, neighbors: Tensor, edge_mask: Tensor) -> Tensor:
+    def _edge_layer(self, layer: LinearBNAct, h: Tensor, neighbors: Tensor, edge_mask: Tensor | None) -> Tensor:
         """phi([h_i, h_i - h_j]) aggregated over j, via W [h_i; h_i - h_j] = (W1 + W2) h_i - W2 h_j: the
         matrix products run per node, not per edge (same result as building the edge tensor)."""
         c = h.shape[-1]
@@ -178,56 +186,63 @@ class EdgeConvGCN(nn.Module):
         w, bias = layer.folded()
         a = torch.addmm(bias, h.reshape(-1, c), (w[:, :c] + w[:, c:]).t()).view(*h.shape[:-1], -1)
         b = (h.reshape(-1, c) @ w[:, c:].t()).view(*h.shape[:-1], -1)
-        bj = gather_neighbors(b, neighbors)
+        bj = gather_neighbors(b, neighbors, padded=edge_mask is not None)
         if self.aggregation == "sum":
             return self._aggregate(layer._act(a[:, :, None, :] - bj, inplace=True), edge_mask)
         # max_j act(a_i - b_j) = act(a_i - min_j b_j): the activation is monotone
+        if edge_mask is None:
+            return layer._act(a - bj.amin(2), inplace=True)
         bmin = (bj + self._edge_bias(edge_mask, h.dtype, 1.0)).amin(2)
         out = layer._act(a - bmin, inplace=True)
         return torch.where(edge_mask.any(2, keepdim=True), out, torch.zeros((), dtype=h.dtype, device=h.device))
 
-    def forward(self, edge_input: Tensor, neighbors: Tensor, node_mask: Tensor) -> Tensor:
-        """edge_input (B, L, k, C_e), neighbors (B, L, k), node_mask (B, L) -> (B, L, dims[-1])."""
-        edge_mask = (neighbors >= 0) & node_mask[..., None]
+    def forward(self, edge_input: Tensor, neighbors: Tensor, node_mask: Tensor, full: bool = False) -> Tensor:
+        """edge_input (B, L, k, C_e), neighbors (B, L, k), node_mask (B, L) -> (B, L, dims[-1]).
+
+        ``full`` (inference only): every node is real and has k real neighbours, so no masking is needed."""
+        full = full and not self.training
+        edge_mask = None if full else (neighbors >= 0) & node_mask[..., None]
         h = self._aggregate(self.layers[0](edge_input, edge_mask), edge_mask)
         for layer in self.layers[1:]:
             h = self._edge_layer(layer, h, neighbors, edge_mask)  # type: ignore[arg-type]
-        return h.masked_fill(~node_mask[..., None], 0.0)
+        return h if full else h.masked_fill(~node_mask[..., None], 0.0)
 
 
-def paper_edge_input(x: Tensor, neighbors: Tensor) -> Tensor:
+def paper_edge_input(x: Tensor, neighbors: Tensor, full: bool = False) -> Tensor:
     """[x_i, x_i - x_j] per edge (B, L, k, 2C) for node features x (B, L, C)."""
-    xj = gather_neighbors(x, neighbors)
+    xj = gather_neighbors(x, neighbors, padded=not full)
     xi = x[:, :, None, :].expand_as(xj)
     return torch.cat([xi, xi - xj], -1)
 
 
-def yaw_invariant_edge_input(centroids: Tensor, neighbors: Tensor, scale_m: float) -> Tensor:
+def yaw_invariant_edge_input(centroids: Tensor, neighbors: Tensor, scale_m: float, full: bool = False) -> Tensor:
     """Edge features invariant to yaw and horizontal translation, (B, L, k, 6).
 
     Per edge i->j: [z_i, |m_i|, d_xy(i,j), z_j - z_i, cos a_ij, sin a_ij] with lengths / ``scale_m``, where
     m_i is the mean horizontal offset from i to its neighbours and a_ij the angle of (o_j - o_i)_xy measured
     from m_i (a local reference direction that rotates with the scene). z is the height in the LiDAR frame.
+    ``full``: no neighbour index is -1 (skips the masking).
     """
-    valid = (neighbors >= 0)[..., None].to(centroids.dtype)
-    oj = gather_neighbors(centroids, neighbors)
-    d = (oj - centroids[:, :, None, :]) * valid  # (B, L, k, 3)
+    k = neighbors.shape[2]
+    oj = gather_neighbors(centroids, neighbors, padded=not full)
+    d = oj - centroids[:, :, None, :]  # (B, L, k, 3)
+    valid: Tensor | None = None
+    if not full:
+        valid = (neighbors >= 0)[..., None].to(centroids.dtype)
+        d = d * valid
     dxy = d[..., :2]
-    cnt = valid.sum(2).clamp_min(1.0)
-    mean = dxy.sum(2) / cnt  # (B, L, 2)
+    mean = dxy.sum(2) / (valid.sum(2).clamp_min(1.0) if valid is not None else float(k))  # (B, L, 2)
     mean_norm = mean.norm(dim=-1, keepdim=True)  # (B, L, 1)
     dist = dxy.norm(dim=-1, keepdim=True)  # (B, L, k, 1)
     eps = 1e-6
     ref = mean / (mean_norm + eps)
     dot = (dxy * ref[:, :, None, :]).sum(-1, keepdim=True)
     crs = (ref[:, :, None, 0:1] * dxy[..., 1:2] - ref[:, :, None, 1:2] * dxy[..., 0:1])
-    cos = dot / (dist + eps)
-    sin = crs / (dist + eps)
-    k = neighbors.shape[2]
+    inv = 1.0 / (dist + eps)
     zi = centroids[:, :, None, 2:3].expand(-1, -1, k, -1)
     mi = mean_norm[:, :, None, :].expand(-1, -1, k, -1)
-    feats = torch.cat([zi / scale_m, mi / scale_m, dist / scale_m, d[..., 2:3] / scale_m, cos, sin], -1)
-    return feats * valid
+    feats = torch.cat([zi / scale_m, mi / scale_m, dist / scale_m, d[..., 2:3] / scale_m, dot * inv, crs * inv], -1)
+    return feats if valid is None else feats * valid
 
 
 def canonical_instance_points(points: Tensor, centroids: Tensor, frame: str) -> Tensor:
@@ -249,6 +264,15 @@ def canonical_instance_points(points: Tensor, centroids: Tensor, frame: str) -> 
     xr = x * c[..., None] + y * s[..., None]
     yr = -x * s[..., None] + y * c[..., None]
     return torch.stack([xr, yr, p[..., 2]], -1)
+
+
+def distance_embedding(centroids: Tensor, dim: int, max_m: float) -> Tensor:
+    """Gaussian RBF embedding (B, L, L, dim) of the pairwise centroid distances of (B, L, 3) centroids [m]:
+    centres evenly on [0, max_m], width = their spacing. Invariant to any rigid motion of the scene."""
+    d = torch.cdist(centroids, centroids)  # (B, L, L)
+    step = max_m / max(dim - 1, 1)
+    centres = torch.arange(dim, dtype=centroids.dtype, device=centroids.device) * step
+    return torch.exp(-0.5 * ((d[..., None] - centres) / step) ** 2)
 
 
 class PointMLP(nn.Module):
@@ -333,11 +357,14 @@ class AttentionLayer(nn.Module):
     the paper. Padded sources get zero weight.
     """
 
-    def __init__(self, dim: int, heads: int, residual: bool, ffn: bool = False) -> None:
+    def __init__(self, dim: int, heads: int, residual: bool, ffn: bool = False, geo_dim: int = 0) -> None:
         super().__init__()
         self.heads = heads
         self.q = nn.Linear(dim, dim)
         self.kv = nn.Linear(dim, 2 * dim)
+        self.geo: nn.Parameter | None = None
+        if geo_dim:  # per head (dh, G): logit_ij += q_i^h W_h r_ij (query-dependent geometric term)
+            self.geo = nn.Parameter(torch.randn(heads, dim // heads, geo_dim) / math.sqrt(geo_dim))
         self.residual = residual
         self.ffn: nn.Sequential | None = None
         if residual:
@@ -347,16 +374,35 @@ class AttentionLayer(nn.Module):
                 self.ffn = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(), nn.Linear(2 * dim, dim))
                 self.norm2 = nn.LayerNorm(dim)
 
-    def forward(self, x: Tensor, x_mask: Tensor, src: Tensor, src_mask: Tensor) -> Tensor:
+    def project_query(self, x: Tensor) -> Tensor:
+        """Queries (B, h, L, dh) of x (B, L, d)."""
         bsz, length, dim = x.shape
-        s_len = src.shape[1]
-        h = self.heads
-        dh = dim // h
-        q = self.q(x).view(bsz, length, h, dh).transpose(1, 2)
-        k, v = self.kv(src).view(bsz, s_len, 2, h, dh).permute(2, 0, 3, 1, 4)
+        return self.q(x).view(bsz, length, self.heads, dim // self.heads).transpose(1, 2)
+
+    def project_source(self, src: Tensor) -> tuple[Tensor, Tensor]:
+        """Keys and values (B, h, S, dh) each of the source set src (B, S, d)."""
+        bsz, s_len, dim = src.shape
+        k, v = self.kv(src).view(bsz, s_len, 2, self.heads, dim // self.heads).permute(2, 0, 3, 1, 4)
+        return k, v
+
+    def attend(self, x: Tensor, x_mask: Tensor, q: Tensor, k: Tensor, v: Tensor, src_mask: Tensor,
+               geo: Tensor | None = None) -> Tensor:
+        """The layer's output for queries x (B, L, d) from projected q (B, h, L, dh) and a source's k, v
+        (B, h, S, dh) (:meth:`project_query` / :meth:`project_source`, so a scene's projections can be cached)."""
+        bsz, length, dim = x.shape
+        dh = dim // self.heads
         # softmax(q k^T / sqrt(dh) + bias) v; bias -1e9 on padded keys: exp underflows to exactly 0, and a
-        # source without any real key still gives finite (uniform) weights instead of NaN
-        bias = ((~src_mask).to(q.dtype) * -1e9)[:, None, None, :]
+        # source without any real key still gives finite (uniform) weights instead of NaN. Without padding
+        # (a single scene at inference) the mask is left out.
+        bias: Tensor | None = None
+        if self.training or not bool(src_mask.all()):
+            bias = ((~src_mask).to(q.dtype) * -1e9)[:, None, None, :]
+        if self.geo is not None:
+            if geo is None:
+                raise ValueError("this attention layer needs the pair embedding geo (B, L, S, G)")
+            qg = torch.einsum("bhld,hdg->bhlg", q, self.geo)  # (B, h, L, G)
+            g = torch.matmul(qg.transpose(1, 2), geo.transpose(2, 3)).transpose(1, 2) / math.sqrt(dh)
+            bias = g if bias is None else bias + g
         msg = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)  # (B, h, L, dh)
         msg = msg.transpose(1, 2).reshape(bsz, length, dim)
         if self.residual:
@@ -365,7 +411,14 @@ class AttentionLayer(nn.Module):
                 out = self.norm2(out + self.ffn(out))
         else:
             out = msg
-        return out.masked_fill(~x_mask[..., None], 0.0)
+        if self.training or not bool(x_mask.all()):
+            out = out.masked_fill(~x_mask[..., None], 0.0)
+        return out
+
+    def forward(self, x: Tensor, x_mask: Tensor, src: Tensor, src_mask: Tensor, geo: Tensor | None = None) -> Tensor:
+        """x (B, L, d), src (B, S, d) with masks; ``geo`` (B, L, S, G): pair embedding for the geometric term
+        (only for a layer built with ``geo_dim``)."""
+        return self.attend(x, x_mask, self.project_query(x), *self.project_source(src), src_mask, geo)
 
 
 def _pad_to(t: Tensor, length: int, dim: int, value: float | int | bool = 0) -> Tensor:
@@ -423,11 +476,13 @@ class DeepSGM(nn.Module):
         if cfg.use_shape_branch:
             self.shape_branch = ShapeBranch(cfg, self.dim)
             self.kinds.append("shape")
+        self.geo_dim = cfg.distance_embedding_dim if cfg.self_attention_geometry == "distance" else 0
         self.self_attention = nn.ModuleDict()
         self.cross_attention = nn.ModuleDict()
         for kind in self.kinds:
             if cfg.use_self_attention:
-                self.self_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual, cfg.attention_ffn)
+                self.self_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual, cfg.attention_ffn,
+                                                           geo_dim=self.geo_dim)
             if cfg.use_cross_attention:
                 self.cross_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual, cfg.attention_ffn)
         feat = self.dim * len(self.kinds)
@@ -440,14 +495,16 @@ class DeepSGM(nn.Module):
     def encode(self, batch: InstanceBatch) -> dict[str, Tensor]:
         """Per-kind instance features before attention: {kind: (B, L, d)}."""
         mask, nb = batch.mask, batch.neighbors
+        # inference on scenes without padding (every node real with k real neighbours): no masking needed
+        full = not self.training and bool(mask.all()) and bool((nb >= 0).all())
         out: dict[str, Tensor] = {}
-        out["semantic"] = self.semantic_gcn(paper_edge_input(batch.one_hot, nb), nb, mask)
+        out["semantic"] = self.semantic_gcn(paper_edge_input(batch.one_hot, nb, full), nb, mask, full)
         if self.spatial_gcn is not None:
             if self.cfg.spatial_features == "yaw_invariant":
-                e = yaw_invariant_edge_input(batch.centroids_m, nb, self.cfg.coord_scale_m)
+                e = yaw_invariant_edge_input(batch.centroids_m, nb, self.cfg.coord_scale_m, full)
             else:
-                e = paper_edge_input(batch.centroids_m / self.cfg.coord_scale_m, nb)
-            out["spatial"] = self.spatial_gcn(e, nb, mask)
+                e = paper_edge_input(batch.centroids_m / self.cfg.coord_scale_m, nb, full)
+            out["spatial"] = self.spatial_gcn(e, nb, mask, full)
         if self.shape_branch is not None:
             out["shape"] = self.shape_branch(batch.points_m, batch.centroids_m, mask)
         return out
@@ -457,9 +514,12 @@ class DeepSGM(nn.Module):
         alone (encoders + self-attention), so a scene can be encoded once and matched against many."""
         enc = self.encode(batch)
         mask = batch.mask
+        geo = None
+        if self.geo_dim and len(self.self_attention):
+            geo = distance_embedding(batch.centroids_m, self.geo_dim, self.cfg.distance_embedding_max_m)
         for kind in self.kinds:
             if kind in self.self_attention:  # each scene attends to itself
-                enc[kind] = self.self_attention[kind](enc[kind], mask, enc[kind], mask)
+                enc[kind] = self.self_attention[kind](enc[kind], mask, enc[kind], mask, geo)
         return enc
 
     def cross_features(self, ex: dict[str, Tensor], mask_x: Tensor, ey: dict[str, Tensor], mask_y: Tensor) -> tuple[Tensor, Tensor]:
@@ -491,9 +551,35 @@ class DeepSGM(nn.Module):
         ey = {k: v[bsz:, :n] for k, v in enc.items()}
         return self.cross_features(ex, both.mask[:bsz, :m], ey, both.mask[bsz:, :n])
 
+    def scene_cache(self, batch: InstanceBatch) -> dict[str, Tensor]:
+        """Inference cache of B scenes: per kind ``kind`` the features after self-attention (B, L, d) and, with
+        cross-attention, their cross-attention query ``kind:q`` and key / value ``kind:k``, ``kind:v``
+        (B, h, L, dh): everything of the network that depends on one scene alone."""
+        enc = self.encode_scenes(batch)
+        for kind in self.kinds:
+            if kind in self.cross_attention:
+                layer = self.cross_attention[kind]
+                enc[f"{kind}:q"] = layer.project_query(enc[kind])
+                enc[f"{kind}:k"], enc[f"{kind}:v"] = layer.project_source(enc[kind])
+        return enc
+
+    def cached_features(self, cx: dict[str, Tensor], mask_x: Tensor, cy: dict[str, Tensor], mask_y: Tensor) -> tuple[Tensor, Tensor]:
+        """Final features F_X (B, M, D), F_Y (B, N, D) from two :meth:`scene_cache` results (same B); the same
+        as :meth:`cross_features` on their features, without padding X and Y to one length."""
+        fx, fy = [], []
+        for kind in self.kinds:
+            a, b = cx[kind], cy[kind]
+            if kind in self.cross_attention:
+                layer = self.cross_attention[kind]
+                a, b = (layer.attend(cx[kind], mask_x, cx[f"{kind}:q"], cy[f"{kind}:k"], cy[f"{kind}:v"], mask_y),
+                        layer.attend(cy[kind], mask_y, cy[f"{kind}:q"], cx[f"{kind}:k"], cx[f"{kind}:v"], mask_x))
+            fx.append(a)
+            fy.append(b)
+        return torch.cat(fx, -1), torch.cat(fy, -1)
+
     def scores(self, fx: Tensor, fy: Tensor) -> Tensor:
         """Affinity A = F_X W F_Y^T / sqrt(D), (B, M, N)."""
-        return torch.einsum("bmd,de,bne->bmn", fx, self.affinity, fy) / math.sqrt(self.feature_dim)
+        return torch.matmul(torch.matmul(fx, self.affinity), fy.transpose(1, 2)) / math.sqrt(self.feature_dim)
 
     def log_assignment(self, fx: Tensor, fy: Tensor, mask_x: Tensor, mask_y: Tensor, fast_sinkhorn: bool | None = None) -> Tensor:
         """Log assignment (B, M+1, N+1) from final features F_X (B, M, D), F_Y (B, N, D) and masks."""

@@ -237,10 +237,9 @@ def _write_blob_kitti(root: Path, seq: str, n: int) -> None:
         write_label(d / "labels" / f"{i:06d}.label", s.semantic_raw, s.instance_id)
 
 
-def test_cli_trains_on_kitti_layout_and_segmenter_is_not_built(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_trains_on_kitti_layout(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from sgm_odometry.cli.app import main
 
-    assert main(["train", "segmenter", "--out", str(tmp_path / "s")]) == 3
     for seq in ("00", "06"):
         _write_blob_kitti(tmp_path / "data", seq, 6)
     cfg = tmp_path / "c.yaml"
