@@ -157,6 +157,7 @@ loop_closure:
   min_local_score: 0.3
   radius_m: 0.0
   radius_top_k: 2
+  worker_process: true
   max_verifications: 5
   max_accepted: 1
   max_drift_fraction: 0.1

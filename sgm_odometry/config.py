@@ -349,6 +349,9 @@ class LoopClosureConfig(_Strict):
         0.0, ge=0.0, description="also verify keyframes within this odometry distance (0: off; an OR, not a filter)"
     )
     radius_top_k: int = Field(2, ge=0, le=100, description="at most this many radius candidates (most similar first)")
+    worker_process: bool = Field(
+        True, description="keyframe storage, retrieval and verification in a worker process, off registration's path (runs of >= 50 frames; same decisions, reported when ready)"
+    )
     max_verifications: int = Field(5, ge=1, le=100, description="at most this many candidates verified per query")
     max_accepted: int = Field(1, ge=1, le=100, description="stop verifying a query after this many accepted loops")
     max_drift_fraction: float = Field(

@@ -392,6 +392,11 @@ class SlamPipeline:
             self._graph.add_first_pose(frame, T_world_lidar)
         else:
             self._add_odometry_edge(self._prev[0], frame, self._prev[3], T_world_lidar)
+        self._add_loops(decisions)
+
+    def _add_loops(self, decisions: list[LoopDecision]) -> None:
+        if self._graph is None:
+            return
         b = self.config.backend
         for d in decisions:
             if d.accepted and d.T_match_query is not None:
@@ -404,6 +409,16 @@ class SlamPipeline:
         if self._graph_dirty:
             self._graph.update(return_poses=False)
             self._graph_dirty = False
+
+    def finish_loops(self) -> list[LoopDecision]:
+        """Wait for a loop closer that works asynchronously (``drain()``: decisions that arrive after their
+        keyframe's frame) and add what it still reports to the pose graph; returns those decisions."""
+        drain = getattr(self.loop_closer, "drain", None)
+        if drain is None:
+            return []
+        decisions = list(drain())
+        self._add_loops(decisions)
+        return decisions
 
     def optimised_trajectory(self, final: bool = False) -> tuple[NDArray[np.int64], NDArray[np.float64]] | None:
         """(frame indices, (N,4,4) optimised ``T_world_lidar``), or None without a pose graph.

@@ -201,6 +201,93 @@ class FrontendPrefetch:
         self._q.close()
 
 
+def _loop_worker(config: Config, in_q: Any, out_q: Any) -> None:
+    """Worker process of :class:`AsyncLoopCloser`: ``(scan, instances, graph, T_world_lidar)`` keyframes in,
+    ``(frame, decisions)`` out; ``None`` in ends it (answered by ``None``); a crash sends ``("crash", traceback)``."""
+    import signal
+    import traceback
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        from sgm_odometry.loop_closure import LoopCloser
+
+        closer = LoopCloser(config.loop_closure, make_matcher(config))
+        while True:
+            item = in_q.get()
+            if item is None:
+                break
+            scan, inst, graph, T = item
+            out_q.put((scan.frame_index, closer.add_keyframe(scan, inst, graph, T)))
+        out_q.put(None)
+    except BaseException:  # noqa: BLE001 - reported to the main process, which raises
+        out_q.put(("crash", traceback.format_exc()))
+
+
+class AsyncLoopCloser:
+    """The pipeline's loop closer in a worker process: keyframe selection stays here (same selector, so the
+    keyframes are the same), keyframe storage, retrieval and verification run there, off the registration's
+    critical path. :meth:`add_frame` returns the decisions that have arrived so far (for earlier keyframes);
+    :meth:`drain` waits for the rest. Decisions are the in-process ones, only reported later; the pose graph
+    receives each accepted loop when it arrives.
+    """
+
+    def __init__(self, config: Config) -> None:
+        import multiprocessing as mp
+
+        from sgm_odometry.loop_closure.keyframes import KeyframeSelector
+
+        lc = config.loop_closure
+        self.selector = KeyframeSelector(lc.keyframe_distance_m, lc.keyframe_rotation_deg, lc.keyframe_max_frame_gap)
+        ctx = mp.get_context("spawn")
+        self._in, self._out = ctx.Queue(), ctx.Queue()
+        self._proc = ctx.Process(target=_loop_worker, args=(config, self._in, self._out), daemon=True)
+        self._proc.start()
+        self._pending = 0
+
+    def _take(self, item: Any) -> list[Any]:
+        if item is None or item[0] == "crash":
+            raise RunError(f"loop-closure worker failed:\n{'' if item is None else item[1]}")
+        self._pending -= 1
+        return list(item[1])
+
+    def add_frame(self, scan: Any, instances: Any, graph: Any, T_world_lidar: NDArray[np.float64]) -> tuple[bool, list[Any]]:
+        import queue
+
+        keyframe = self.selector.update(scan.frame_index, T_world_lidar)
+        if keyframe:
+            self._in.put((scan, instances, graph, np.asarray(T_world_lidar, dtype=np.float64)))
+            self._pending += 1
+        decisions: list[Any] = []
+        while self._pending:
+            try:
+                decisions += self._take(self._out.get_nowait())
+            except queue.Empty:
+                break
+        return keyframe, decisions
+
+    def drain(self) -> list[Any]:
+        """Block until every keyframe sent so far is verified; returns their decisions."""
+        import queue
+
+        decisions: list[Any] = []
+        while self._pending:
+            try:
+                decisions += self._take(self._out.get(timeout=5.0))
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    raise RunError(f"loop-closure worker exited (code {self._proc.exitcode}) with keyframes pending") from None
+        return decisions
+
+    def close(self) -> None:
+        """Stop the worker (pending keyframes are dropped) and wait for it."""
+        if self._proc.is_alive():
+            self._in.put(None)
+            self._proc.join(timeout=10.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=5.0)
+
+
 def _check_config_for_resume(run_dir: Path, config: Config) -> None:
     stored = load_config(run_dir / "config.yaml")
     if stored != config:
@@ -238,18 +325,24 @@ def run_sequence(
     indexed = not (len(frames) and frames[0] == 0 and np.all(np.diff(frames) == 1))
     writer = RunWriter(run_dir, dataset.calib, indexed=indexed, resume=state)
     logger = logger_factory(run_dir, resume) if logger_factory is not None else None
+    done = set(writer.frames_written)
+    todo = [int(f) for f in frames if int(f) not in done]
+    workers = len(todo) >= PREFETCH_MIN_FRAMES
     matcher = make_matcher(config)
+    loop_closer: Any = None
+    if workers and config.loop_closure.worker_process and config.loop_closure.enabled:
+        loop_closer = AsyncLoopCloser(config)
+    else:
+        loop_closer = make_loop_closer(config, matcher)
     pipeline = SlamPipeline(
         config,
         matcher=matcher,
-        loop_closer=make_loop_closer(config, matcher),
+        loop_closer=loop_closer,
         pose_graph_factory=make_pose_graph(config),
         logger=logger,
     )
-    done = set(writer.frames_written)
     if state is not None and len(state.frame_indices):
         pipeline.restore(state.frame_indices, state.poses_lidar, dataset.scan)
-    todo = [int(f) for f in frames if int(f) not in done]
     fallback = sum(1 for r in (state.stats_rows if state else []) if r.get("path") == "kiss_icp")
     skipped = 0
     rejected = 0
@@ -260,7 +353,7 @@ def run_sequence(
     t0 = time.perf_counter()
     interrupted = False
     prefetch: FrontendPrefetch | None = None
-    if config.frontend.prefetch_worker and len(todo) >= PREFETCH_MIN_FRAMES:
+    if config.frontend.prefetch_worker and workers:
         warmup = int(state.frame_indices[-1]) if state is not None and len(state.frame_indices) else None
         prefetch = FrontendPrefetch(dataset, todo, config, warmup=warmup)
     try:
@@ -307,6 +400,18 @@ def run_sequence(
     finally:
         if prefetch is not None:
             prefetch.close()
+    try:
+        if not interrupted:
+            for d in pipeline.finish_loops():  # decisions of the last keyframes (asynchronous loop closer)
+                writer.loops.write(
+                    LoopRecord(d.query_frame, d.match_frame, d.accepted, d.score, d.n_matches, d.reason, d.T_match_query)
+                )
+                rejected += not d.accepted
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if isinstance(loop_closer, AsyncLoopCloser):
+            loop_closer.close()
     wall = time.perf_counter() - t0
     opt = pipeline.optimised_trajectory(final=not interrupted)
     if opt is not None and len(opt[0]):

@@ -119,6 +119,18 @@ class LoopCloser:
         """Offer a processed frame (odometry pose ``T_world_lidar``); returns (became a keyframe, decisions)."""
         if not self.selector.update(scan.frame_index, T_world_lidar):
             return False, []
+        return True, self.add_keyframe(scan, instances, graph, T_world_lidar, matcher_features)
+
+    def add_keyframe(
+        self,
+        scan: Scan,
+        instances: Instances,
+        graph: InstanceGraph | None,
+        T_world_lidar: NDArray[np.float64],
+        matcher_features: NDArray[np.floating] | None = None,
+    ) -> list["LoopRecord"]:
+        """Store a frame already selected as a keyframe (by ``selector`` or an identical one elsewhere), detect
+        and verify loops for it; returns the decisions."""
         kf = self.database.add(
             make_keyframe(
                 scan.frame_index,
@@ -135,11 +147,10 @@ class LoopCloser:
             )
         )
         if not self.config.enabled:
-            return True, []
+            return []
         det = self.detector.detect(kf)
         self.last_detection = det
-        records = [r.to_record() for r in (*det.accepted, *det.rejected)]
-        return True, records
+        return [r.to_record() for r in (*det.accepted, *det.rejected)]
 
     def nbytes(self) -> int:
         """Bytes held by the keyframe database."""

@@ -107,7 +107,7 @@ def test_resume_continues_interrupted_run(sim_root: Path, tmp_path: Path) -> Non
 
 
 def _prefetch_cfg(**frontend: object) -> Config:
-    return config_from_dict({"frontend": {"prefetch_worker": True, **frontend}})
+    return config_from_dict({"frontend": {"prefetch_worker": True, **frontend}, "loop_closure": {"worker_process": False}})
 
 
 def test_prefetch_worker_gives_the_in_process_results(sim_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -143,3 +143,28 @@ def test_prefetch_worker_resumes_from_the_last_frame(sim_root: Path, tmp_path: P
     assert resumed.frames == N_FRAMES and len(rows) == N_FRAMES
     # the worker warmed up on frame 7, so frame 8 was matched against it like any other frame
     assert rows[8]["reason"] != "first frame" and int(rows[8]["n_matches"]) > 0, rows[8]
+
+
+def test_loop_closer_worker_reports_the_in_process_decisions(sim_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Loop closure in a worker process: same keyframes and the same (query, match, verdict) decisions as in
+    process (here every keyframe is a candidate: min_frame_gap 2), the last ones collected at the end."""
+    import sgm_odometry.runner as runner
+
+    monkeypatch.setattr(runner, "PREFETCH_MIN_FRAMES", 0)
+    ds = KittiDataset(sim_root, "00")
+    lc = {"min_frame_gap": 2, "keyframe_distance_m": 1.0, "min_similarity": 0.0, "min_local_score": 0.0}
+    ref = run_sequence(ds, config_from_dict({"frontend": {"prefetch_worker": False},
+                                             "loop_closure": {**lc, "worker_process": False}}), tmp_path / "ref")
+    got = run_sequence(ds, config_from_dict({"frontend": {"prefetch_worker": False},
+                                             "loop_closure": {**lc, "worker_process": True}}), tmp_path / "worker")
+    np.testing.assert_allclose(got.odometry_poses_lidar, ref.odometry_poses_lidar, atol=1e-9)
+    assert [r["keyframe"] for r in _stats(got.run_dir)] == [r["keyframe"] for r in _stats(ref.run_dir)]
+
+    def decisions(run_dir: Path) -> list[tuple[str, str, str, str]]:
+        with (run_dir / "loops.csv").open(newline="") as fh:
+            return sorted((r["query_frame"], r["match_frame"], r["accepted"], r["reason"]) for r in csv.DictReader(fh))
+
+    want = decisions(ref.run_dir)
+    assert len(want) > 0  # the settings make the short sequence verify candidates
+    assert decisions(got.run_dir) == want
+    assert got.loops_accepted == ref.loops_accepted
