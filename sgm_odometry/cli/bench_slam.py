@@ -49,6 +49,24 @@ def _external_kiss(root: Path, sequence: str, n: int) -> tuple[Path | None, floa
     return (files[0] if files else None), wall, note
 
 
+def _stage_times(stats_csv: Path) -> dict[str, dict[str, float]]:
+    """Per-stage times of a run's stats.csv: {stage: {mean, median, p90}} [ms] (``t_<stage>_ms`` columns)."""
+    import csv
+
+    import numpy as np
+
+    with stats_csv.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out: dict[str, dict[str, float]] = {}
+    for col in (rows[0].keys() if rows else ()):
+        if not (col.startswith("t_") and col.endswith("_ms")):
+            continue
+        v = np.array([float(r[col]) for r in rows if r.get(col) not in (None, "")], dtype=np.float64)
+        if v.size:
+            out[col[2:-3]] = {"mean": float(v.mean()), "median": float(np.median(v)), "p90": float(np.percentile(v, 90))}
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -83,8 +101,14 @@ def run(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {k: v for k, v in figs.items() if k != "plots"}
     out.update({"frames": s.frames, "fps": s.fps, "per_frame_ms_median": ours_ms, "fallback_frames": s.fallback_frames,
                 "run_dir": str(s.run_dir)})
-    out["kiss_icp"].update({"fps": base.fps, "per_frame_ms_median": kiss_ms})
+    out["kiss_icp"].update({"fps": base.fps, "per_frame_ms_median": kiss_ms,
+                            "per_frame_ms_mean": float(np.mean(base.per_frame_ms)),
+                            "per_frame_ms_p90": float(np.percentile(base.per_frame_ms, 90))})
     out["per_frame_cost_ratio"] = ours_ms / kiss_ms if kiss_ms > 0 else None
+    out["stages_ms"] = _stage_times(s.run_dir / "stats.csv")
+    tot = out["stages_ms"].get("total")
+    if tot and out["kiss_icp"]["per_frame_ms_mean"] > 0:
+        out["per_frame_cost_ratio_mean"] = tot["mean"] / out["kiss_icp"]["per_frame_ms_mean"]
     if not args.no_external:
         path, wall, note = _external_kiss(args.data, args.sequence, len(frames))
         ext: dict[str, Any] = {"wall_s": wall, "fps": len(frames) / wall if wall > 0 else None, "note": note}
@@ -118,6 +142,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {r[0]:<{w}}  {r[1]:>13}  {r[2]:>11}  {r[3]:>17}")
     if out["per_frame_cost_ratio"] is not None:
         print(f"  per-frame cost ratio sgm-odometry / KISS-ICP (same run): {out['per_frame_cost_ratio']:.2f}")
+    if out.get("per_frame_cost_ratio_mean") is not None:
+        print(f"  per-frame mean [ms] sgm-odometry {out['stages_ms']['total']['mean']:.1f} vs KISS-ICP "
+              f"{k['per_frame_ms_mean']:.1f}: ratio {out['per_frame_cost_ratio_mean']:.2f}; stage means [ms]: "
+              + ", ".join(f"{n} {v['mean']:.1f}" for n, v in out["stages_ms"].items() if n != "total"))
     if out.get("ate_se3_m") is not None and k.get("ate_se3_m"):
         print(f"  ATE ratio sgm-odometry / KISS-ICP: {out['ate_se3_m'] / k['ate_se3_m']:.2f}")
     if x.get("note"):
