@@ -21,7 +21,8 @@ from sgm_odometry.config import Config, dump_config, load_config
 from sgm_odometry.datasets.base import Dataset
 from sgm_odometry.errors import DataError, RunError
 from sgm_odometry.io.loops_csv import LoopRecord
-from sgm_odometry.pipeline import FrameResult, InstanceMatcher, LoopCloser, SlamPipeline
+from sgm_odometry.pipeline import FrameResult, FrontendFrame, InstanceMatcher, LoopCloser, SlamPipeline
+from sgm_odometry.types import Scan
 from sgm_odometry.run_output import RunWriter, make_run_dir, read_resume_state
 
 log = logging.getLogger(__name__)
@@ -99,8 +100,9 @@ PREFETCH_MIN_FRAMES = 50  # shorter runs stay in process: the worker's start-up 
 
 
 def _frontend_worker(dataset: Dataset, frames: list[int], config: Config, warmup: int | None, out_q: Any, stop: Any) -> None:
-    """Worker process: runs :class:`~sgm_odometry.pipeline.Frontend` over ``frames`` in order and puts
-    ``(frame, FrontendFrame | None, error message | None)`` on ``out_q``, then ``None``; on a crash
+    """Worker process: loads the scans and runs :class:`~sgm_odometry.pipeline.Frontend` over ``frames`` in
+    order; puts ``(frame, (Scan, FrontendFrame) | None, error message | None)`` on ``out_q`` (the scan travels
+    with it, so a dataset that segments its scans does so once), then ``None``; on a crash
     ``("crash", None, traceback)``. ``warmup``: a frame processed first (not sent) so that matching continues
     from it (resume)."""
     import signal
@@ -118,12 +120,16 @@ def _frontend_worker(dataset: Dataset, frames: list[int], config: Config, warmup
         for frame in frames:
             if stop.is_set():
                 break
+            t0 = time.perf_counter()
             try:
                 scan = dataset.scan(frame)
             except DataError as err:
                 out_q.put((frame, None, str(err)))
                 continue
-            out_q.put((frame, frontend(scan), None))
+            load_ms = (time.perf_counter() - t0) * 1e3
+            front = frontend(scan)
+            front.times_ms["load"] = load_ms
+            out_q.put((frame, (scan, front), None))
         out_q.put(None)
     except BaseException:  # noqa: BLE001 - reported to the main process, which raises
         out_q.put(("crash", None, traceback.format_exc()))
@@ -155,8 +161,8 @@ class FrontendPrefetch:
         self._proc.start()
         self._done = False
 
-    def get(self, frame: int):  # -> FrontendFrame
-        """The front-end result of ``frame`` (the next one in order).
+    def get(self, frame: int) -> tuple[Scan, FrontendFrame]:
+        """The scan and front-end result of ``frame`` (the next one in order).
 
         Raises:
             DataError: the worker could not read the scan (the caller skips the frame, as in process).
@@ -359,24 +365,26 @@ def run_sequence(
     try:
         for k, frame in enumerate(todo):
             t_wait = time.perf_counter()
+            front = None
             try:
-                front = prefetch.get(frame) if prefetch is not None else None
-                t_load = time.perf_counter()
-                scan = dataset.scan(frame)
+                if prefetch is not None:
+                    scan, front = prefetch.get(frame)
+                else:
+                    scan = dataset.scan(frame)
             except DataError as err:
                 log.warning("frame %06d skipped: %s", frame, err)
                 skipped += 1
                 if progress:
                     progress(k + 1, len(todo), None)
                 continue
-            load_ms = (time.perf_counter() - t_load) * 1e3
+            got_ms = (time.perf_counter() - t_wait) * 1e3  # in process: loading; with the worker: blocked on it
             res = pipeline.process(scan, front)
-            if front is not None:  # time blocked on the worker is part of this frame's critical path
-                wait_ms = (t_load - t_wait) * 1e3
-                res.times_ms["wait"] = wait_ms
-                res.times_ms["total"] = res.times_ms.get("total", 0.0) + wait_ms
+            if front is not None:  # the worker's load time is in res.times_ms; the wait is on the critical path
+                res.times_ms["wait"] = got_ms
+            else:
+                res.times_ms["load"] = got_ms
+            res.times_ms["total"] = res.times_ms.get("total", 0.0) + (got_ms if front is not None else 0.0)
             row = res.stats_row(scan.timestamp_s)
-            row["t_load_ms"] = load_ms
             writer.write_frame(frame, res.T_world_lidar, row)
             for d in res.loops:
                 writer.loops.write(
