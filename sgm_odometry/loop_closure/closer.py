@@ -16,7 +16,8 @@ find). Without a matcher, ``descriptor`` is used.
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING, Protocol
+from collections import OrderedDict
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -68,11 +69,30 @@ class CorrespondenceVerifier:
         self.geometric = GeometricVerifier(config.verify, config.descriptor)
         self.matcher = matcher
         self.mode = config.correspondences if matcher is not None else "descriptor"
+        # matcher encodings of recent keyframes (a query is verified against up to max_verifications candidates)
+        self._encodings: OrderedDict[int, Any] = OrderedDict()
+        self._encodings_max = 64
+
+    def _encoding(self, kf: "Keyframe") -> Any:
+        key = kf.keyframe_id
+        enc = self._encodings.get(key) if key >= 0 else None
+        if enc is None:
+            enc = self.matcher.encode_scene(kf.instances, kf.graph)  # type: ignore[union-attr]
+            if key >= 0:
+                self._encodings[key] = enc
+                while len(self._encodings) > self._encodings_max:
+                    self._encodings.popitem(last=False)
+        else:
+            self._encodings.move_to_end(key)
+        return enc
 
     def _matcher_matches(self, query: "Keyframe", candidate: "Keyframe") -> Matches | None:
         if self.matcher is None or query.graph is None or candidate.graph is None:
             return None
         try:
+            if hasattr(self.matcher, "encode_scene") and hasattr(self.matcher, "match_encoded"):
+                # each keyframe encoded once, not once per (query, candidate) pair
+                return self.matcher.match_encoded(self._encoding(query), self._encoding(candidate))  # type: ignore[attr-defined]
             return self.matcher.match(query.instances, query.graph, candidate.instances, candidate.graph)
         except Exception as err:  # noqa: BLE001 - a failing matcher must not stop the run; proposals remain
             log.warning("loop verification: matcher failed (%s); using descriptor proposals", err)

@@ -1,0 +1,50 @@
+"""Loop verification encodes each keyframe once for the matcher (encode_scene/match_encoded), not per pair."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+
+from sgm_odometry.config import LoopClosureConfig
+from sgm_odometry.loop_closure.closer import CorrespondenceVerifier
+from sgm_odometry.types import Matches
+
+
+class CountingMatcher:
+    """match(x, y) pairs instance i of x with i of y; the encoded path gives the same and counts encodings."""
+
+    def __init__(self) -> None:
+        self.encoded: list[int] = []
+
+    def match(self, inst_x, graph_x, inst_y, graph_y) -> Matches:  # noqa: ANN001
+        n = min(inst_x, inst_y)
+        pairs = np.stack([np.arange(n), np.arange(n)], axis=1)
+        return Matches(pairs, np.ones(n), np.arange(n, inst_x), np.arange(n, inst_y))
+
+    def encode_scene(self, instances, graph):  # noqa: ANN001
+        self.encoded.append(instances)
+        return ("enc", instances)
+
+    def match_encoded(self, enc_x, enc_y) -> Matches:  # noqa: ANN001
+        return self.match(enc_x[1], None, enc_y[1], None)
+
+
+def _kf(kid: int, n: int) -> SimpleNamespace:
+    return SimpleNamespace(keyframe_id=kid, instances=n, graph=object())
+
+
+def test_keyframes_are_encoded_once_and_matches_equal_the_plain_path() -> None:
+    m = CountingMatcher()
+    v = CorrespondenceVerifier(LoopClosureConfig(), m)
+    query, cands = _kf(9, 7), [_kf(1, 5), _kf(2, 9), _kf(3, 6)]
+    for c in cands:
+        got = v._matcher_matches(query, c)
+        want = m.match(query.instances, None, c.instances, None)
+        np.testing.assert_array_equal(got.pairs, want.pairs)
+    assert sorted(m.encoded) == [5, 6, 7, 9]  # the query once, each candidate once
+    v._matcher_matches(_kf(10, 8), cands[0])  # next query: the candidate's encoding is reused
+    assert sorted(m.encoded) == [5, 6, 7, 8, 9]
+    unsaved = _kf(-1, 4)  # not in the database yet: encoded, never cached
+    v._matcher_matches(unsaved, cands[1]); v._matcher_matches(unsaved, cands[1])
+    assert m.encoded.count(4) == 2
