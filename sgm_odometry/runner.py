@@ -2,6 +2,14 @@
 
 Used by ``sgm-odometry run``, ``demo`` and ``bench slam``. Library code: it reports progress through a
 callback and never prints.
+
+Processes (runs of at least ``PREFETCH_MIN_FRAMES`` frames): KISS-ICP holds the GIL while it registers, so
+the work that does not need the current pose runs in worker processes (``spawn``), not threads:
+:class:`FrontendPrefetch` (``frontend.prefetch_worker``) loads scans and extracts/matches instances up to 4
+frames ahead; :class:`AsyncLoopCloser` (``loop_closure.worker_process``) stores keyframes and verifies loop
+candidates while the main process registers the next scans. The main process keeps registration, keyframe
+selection, the pose graph and all output. Poses and loop decisions equal the in-process ones; an accepted
+loop reaches the pose graph when its verification finishes (a few frames after its keyframe).
 """
 
 from __future__ import annotations
