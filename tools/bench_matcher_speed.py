@@ -4,7 +4,9 @@
         [--matching '{"shape_points": 64}'] [--json out.json]
 
 Times ``DeepSGMMatcher.match_detailed`` end to end (collate, network, Sinkhorn, hard matches) on pairs of
-N instances with K = semantics.fps_points points each, after warm-up, and the stages separately.
+N instances with K = semantics.fps_points points each, after warm-up, and the stages separately; also the
+streaming cost of the per-scene encoding cache (``encode_scene`` of the new scan + ``match_encoded`` against
+the previous scan's cached encoding: what odometry pays per frame).
 The weights are random (timing does not depend on their values). Machines are noisy: quote medians and
 compare against a baseline measured in the same run; ``cpu_ms_per_pair_median`` (thread CPU time) is less
 affected by other processes than wall time.
@@ -25,7 +27,7 @@ import torch
 from sgm_odometry.config import config_from_dict
 from sgm_odometry.matching.batching import collate_instances
 from sgm_odometry.matching.matcher import DeepSGMMatcher
-from sgm_odometry.matching.model import DeepSGM, _stack_sides
+from sgm_odometry.matching.model import DeepSGM
 from sgm_odometry.matching.optimal_transport import log_sinkhorn
 from sgm_odometry.matching.synthetic import synthetic_pair
 
@@ -65,13 +67,21 @@ def main() -> int:
         run()
     cpu_total: list[float] = []
     total = _time(run, args.repeats, cpu_total)
+    enc_x = matcher.encode_scene(pair.x, pair.graph_x)
+    enc_y = matcher.encode_scene(pair.y, pair.graph_y)
+    cpu_enc: list[float] = []
+    t_enc = _time(lambda: matcher.encode_scene(pair.y, pair.graph_y), args.repeats, cpu_enc)
+    cpu_me: list[float] = []
+    t_me = _time(lambda: matcher.match_encoded_detailed(enc_x, enc_y), args.repeats, cpu_me)
+    cpu_stream: list[float] = []
+    stream = _time(lambda: matcher.match_encoded_detailed(enc_x, matcher.encode_scene(pair.y, pair.graph_y)),
+                   args.repeats, cpu_stream)
     bx = collate_instances([pair.x], [pair.graph_x])
     by = collate_instances([pair.y], [pair.graph_y])
     with torch.inference_mode():
-        stacked = _stack_sides(bx, by)
-        enc = _time(lambda: model.encode(stacked), args.repeats)
-        feats = _time(lambda: model.features(bx, by), args.repeats)
-        fx, fy = model.features(bx, by)
+        enc = _time(lambda: model.encode(bx), args.repeats)
+        feats = _time(lambda: model.cached_features(enc_x.features, enc_x.mask, enc_y.features, enc_y.mask), args.repeats)
+        fx, fy = model.cached_features(enc_x.features, enc_x.mask, enc_y.features, enc_y.mask)
         s = model.scores(fx, fy)
         it = cfg.matching.sinkhorn_iterations
         sk_fast = _time(lambda: log_sinkhorn(s, model.dustbin, bx.mask, by.mask, it, fast=True), args.repeats)
@@ -86,9 +96,16 @@ def main() -> int:
         "ms_per_pair_min": min(total),
         "ms_per_pair_p90": float(np.percentile(total, 90)),
         "cpu_ms_per_pair_median": statistics.median(cpu_total),
+        "cpu_ms_per_pair_min": min(cpu_total),
+        "ms_stream_per_frame_median": statistics.median(stream),
+        "cpu_ms_stream_per_frame_median": statistics.median(cpu_stream),
+        "cpu_ms_encode_scene_median": statistics.median(cpu_enc),
+        "cpu_ms_match_encoded_median": statistics.median(cpu_me),
+        "ms_encode_scene_median": statistics.median(t_enc),
+        "ms_match_encoded_median": statistics.median(t_me),
         "load_average_1min": os.getloadavg()[0],
-        "ms_encoders_median": statistics.median(enc),
-        "ms_features_incl_attention_median": statistics.median(feats),
+        "ms_encoders_one_scene_median": statistics.median(enc),
+        "ms_cross_attention_median": statistics.median(feats),
         "ms_sinkhorn_fast_median": statistics.median(sk_fast),
         "ms_sinkhorn_logdomain_median": statistics.median(sk_log),
         "parameters": sum(p.numel() for p in model.parameters()),

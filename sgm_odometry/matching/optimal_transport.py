@@ -51,13 +51,13 @@ def _log_step(z: Tensor, log_mu: Tensor, log_nu: Tensor, g: Tensor) -> tuple[Ten
 
 
 def _scaling_block(
-    z: Tensor, log_mu: Tensor, log_nu: Tensor, f: Tensor, g: Tensor, n_iters: int
+    z: Tensor, log_mu: Tensor, log_nu: Tensor, f: Tensor, g: Tensor, n_iters: int, full: bool = False
 ) -> tuple[Tensor, Tensor] | None:
     """``n_iters`` iterations in the scaling (exp) domain around the current potentials, then absorbed.
 
     The kernel exp(Z + f + g) is bounded by 1 after an exact log step, so it cannot overflow; if any real
     scaling factor underflows or overflows (extreme scores), returns None and the caller repeats the block in
-    the log domain.
+    the log domain. ``full``: no padded row or column.
     """
     kernel = torch.exp(z + f[:, :, None] + g[:, None, :])  # (B, R, C), padded rows/cols exactly 0
     kernel_t = kernel.transpose(1, 2)
@@ -71,14 +71,18 @@ def _scaling_block(
         a = mu / torch.baddbmm(tiny, kernel, b)
         b = nu / torch.baddbmm(tiny, kernel_t, a)
     a, b = a[:, :, 0], b[:, :, 0]
-    real_r = torch.isfinite(log_mu)
-    real_c = torch.isfinite(log_nu)
-    ok = (
-        bool(torch.isfinite(a).all())
-        and bool(torch.isfinite(b).all())
-        and bool((a[real_r] > 0).all())
-        and bool((b[real_c] > 0).all())
-    )
+    if full:  # every row / column real: one check that all scalings are positive and finite
+        inf = float("inf")
+        ok = bool(torch.logical_and(a > 0, a < inf).all() & torch.logical_and(b > 0, b < inf).all())
+    else:
+        real_r = torch.isfinite(log_mu)
+        real_c = torch.isfinite(log_nu)
+        ok = (
+            bool(torch.isfinite(a).all())
+            and bool(torch.isfinite(b).all())
+            and bool((a[real_r] > 0).all())
+            and bool((b[real_c] > 0).all())
+        )
     if not ok:
         return None
     return f + torch.log(a), g + torch.log(b)
@@ -116,11 +120,15 @@ def log_sinkhorn(
     if mask_x.shape != (bsz, m) or mask_y.shape != (bsz, n):
         raise ValueError("masks must be (B, M) and (B, N) matching scores")
     z = augment_with_dustbin(scores, dustbin_score)
-    # real entries keep their score; padded ones are irrelevant (zero mass) but must stay finite
-    valid = torch.cat([mask_x, mask_x.new_ones(bsz, 1)], 1)[:, :, None] & torch.cat(
-        [mask_y, mask_y.new_ones(bsz, 1)], 1
-    )[:, None, :]
-    z = torch.where(valid, z, torch.zeros((), dtype=z.dtype, device=z.device))
+    # without padding (inference on single scenes) the masking steps are skipped
+    full = not torch.is_grad_enabled() and bool(mask_x.all()) and bool(mask_y.all())
+    valid: Tensor | None = None
+    if not full:
+        # real entries keep their score; padded ones are irrelevant (zero mass) but must stay finite
+        valid = torch.cat([mask_x, mask_x.new_ones(bsz, 1)], 1)[:, :, None] & torch.cat(
+            [mask_y, mask_y.new_ones(bsz, 1)], 1
+        )[:, None, :]
+        z = torch.where(valid, z, torch.zeros((), dtype=z.dtype, device=z.device))
     log_mu, log_nu, log_total = _log_marginals(mask_x, mask_y, z.dtype)
     # padded columns start (and stay) at -inf so that they carry no mass from the first row update on
     g = torch.where(torch.isfinite(log_nu), torch.zeros_like(log_nu), log_nu)
@@ -132,7 +140,7 @@ def log_sinkhorn(
         # the last iteration is always exact, so columns meet their marginals to rounding
         block = min(exact_every - 1, iterations - done - 1) if fast else 0
         if block > 0:
-            out = _scaling_block(z, log_mu, log_nu, f, g, block)
+            out = _scaling_block(z, log_mu, log_nu, f, g, block, full)
             if out is None:
                 for _ in range(block):
                     f, g = _log_step(z, log_mu, log_nu, g)
@@ -140,4 +148,4 @@ def log_sinkhorn(
                 f, g = out
             done += block
     log_p = z + f[:, :, None] + g[:, None, :] + log_total[:, None, None]
-    return log_p.masked_fill(~valid, float("-inf"))
+    return log_p if valid is None else log_p.masked_fill(~valid, float("-inf"))

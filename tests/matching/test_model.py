@@ -40,10 +40,10 @@ def _corrupt_padding(b: InstanceBatch) -> InstanceBatch:
     return InstanceBatch(cen, hot, pts, nb, b.mask)
 
 
-@pytest.mark.parametrize("aggregation", ["max", "sum"])
-def test_scene_alone_equals_scene_in_padded_batch_eval(aggregation: str) -> None:
+@pytest.mark.parametrize("aggregation,geometry", [("max", "none"), ("sum", "none"), ("max", "distance")])
+def test_scene_alone_equals_scene_in_padded_batch_eval(aggregation: str, geometry: str) -> None:
     ps = pairs(1, (15, 40, 9))
-    model = small_model(gcn_aggregation=aggregation).eval()
+    model = small_model(gcn_aggregation=aggregation, self_attention_geometry=geometry).eval()
     bx, by, _ = batch(ps)
     bx, by = _corrupt_padding(bx), _corrupt_padding(by)
     with torch.no_grad():
@@ -58,12 +58,13 @@ def test_scene_alone_equals_scene_in_padded_batch_eval(aggregation: str) -> None
             assert torch.allclose(alone[-1, :n], t[-1, :n], atol=1e-5)
 
 
-def test_padding_does_not_change_training_mode_output_or_bn_statistics() -> None:
+@pytest.mark.parametrize("geometry", ["none", "distance"])
+def test_padding_does_not_change_training_mode_output_or_bn_statistics(geometry: str) -> None:
     # In training mode batch-norm statistics depend on the batch (as in any BN network), so the check is:
     # one pair alone vs the same pair padded with garbage slots -> same output, same running stats.
     p = pairs(2, (18,))
-    a = small_model(seed=3).train()
-    b = small_model(seed=3).train()
+    a = small_model(seed=3, self_attention_geometry=geometry).train()
+    b = small_model(seed=3, self_attention_geometry=geometry).train()
     ax, ay, _ = batch(p)
     px, py, _ = batch(p, min_slots=31)
     px, py = _corrupt_padding(px), _corrupt_padding(py)
@@ -83,8 +84,9 @@ def _rotated_pair(seed: int, yaw: float):
     return p, y_rot
 
 
-def test_yaw_invariant_config_gives_the_same_assignment_for_any_yaw() -> None:
-    model = small_model(seed=4).eval()
+@pytest.mark.parametrize("geometry", ["none", "distance"])
+def test_yaw_invariant_config_gives_the_same_assignment_for_any_yaw(geometry: str) -> None:
+    model = small_model(seed=4, self_attention_geometry=geometry).eval()
     p, y_rot = _rotated_pair(5, np.pi * 0.83)
     bx = collate_instances([p.x], [p.graph_x])
     with torch.no_grad():
@@ -130,6 +132,7 @@ def test_ablations_run_and_gradients_reach_every_parameter(name: str) -> None:
     [
         {"attention_residual": False, "attention_heads": 1, "tnet": False, "shape_points": 16},  # paper-literal
         {"attention_ffn": True, "gcn_aggregation": "sum", "spatial_features": "raw", "shape_frame": "sensor"},
+        {"self_attention_geometry": "distance", "distance_embedding_dim": 8},
     ],
 )
 def test_other_variants_run_and_train(overrides: dict) -> None:
@@ -187,3 +190,18 @@ def test_inference_caches_follow_weight_updates_and_loads() -> None:
     fresh.load_state_dict(model.state_dict())
     with torch.no_grad():
         assert torch.allclose(model(bx, by), fresh(bx, by), atol=1e-6, equal_nan=True)
+
+
+def test_distance_geometry_changes_the_output_and_old_files_keep_their_architecture() -> None:
+    from sgm_odometry.matching.matcher import architecture_dict
+
+    p = pairs(8, (20,))[0]
+    bx, by = collate_instances([p.x], [p.graph_x]), collate_instances([p.y], [p.graph_y])
+    plain = small_model(seed=5).eval()
+    geo = small_model(seed=5, self_attention_geometry="distance").eval()
+    with torch.no_grad():
+        assert not torch.allclose(plain(bx, by).exp(), geo(bx, by).exp(), atol=1e-3)
+    # the keys added for the geometric term stay out of the architecture (and hash) of the earlier network
+    assert "self_attention_geometry" not in architecture_dict(MatchingConfig(self_attention_geometry="none"))
+    arch = architecture_dict(MatchingConfig(self_attention_geometry="distance"))
+    assert arch["self_attention_geometry"] == "distance" and arch["distance_embedding_dim"] == 24
