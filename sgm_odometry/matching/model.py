@@ -267,12 +267,18 @@ def canonical_instance_points(points: Tensor, centroids: Tensor, frame: str) -> 
 
 
 def distance_embedding(centroids: Tensor, dim: int, max_m: float) -> Tensor:
-    """Gaussian RBF embedding (B, L, L, dim) of the pairwise centroid distances of (B, L, 3) centroids [m]:
-    centres evenly on [0, max_m], width = their spacing. Invariant to any rigid motion of the scene."""
-    d = torch.cdist(centroids, centroids)  # (B, L, L)
+    """Gaussian RBF embedding of the pairwise centroid distances d_ij of (B, L, 3) centroids [m], laid out
+    (B, L, dim, L) (for the batched product with the queries): exp(-(d_ij / s - g)^2 / 2) for g = 0..dim-1,
+    s = max_m / (dim - 1), i.e. centres evenly on [0, max_m], width = their spacing. Invariant to any rigid
+    motion of the scene."""
     step = max_m / max(dim - 1, 1)
-    centres = torch.arange(dim, dtype=centroids.dtype, device=centroids.device) * step
-    return torch.exp(-0.5 * ((d[..., None] - centres) / step) ** 2)
+    t = torch.cdist(centroids, centroids).div_(step)  # (B, L, L) distances in units of the spacing
+    centres = torch.arange(dim, dtype=centroids.dtype, device=centroids.device)
+    e = t[:, :, None, :] - centres[None, None, :, None]  # (B, L, dim, L)
+    # exponents below -30 (values < 1e-13) are clamped: exp would return subnormal floats, which are slow
+    if torch.is_grad_enabled():
+        return torch.exp((-0.5 * e * e).clamp_min(-30.0))
+    return e.square_().mul_(-0.5).clamp_min_(-30.0).exp_()
 
 
 class PointMLP(nn.Module):
@@ -399,9 +405,9 @@ class AttentionLayer(nn.Module):
             bias = ((~src_mask).to(q.dtype) * -1e9)[:, None, None, :]
         if self.geo is not None:
             if geo is None:
-                raise ValueError("this attention layer needs the pair embedding geo (B, L, S, G)")
-            qg = torch.einsum("bhld,hdg->bhlg", q, self.geo)  # (B, h, L, G)
-            g = torch.matmul(qg.transpose(1, 2), geo.transpose(2, 3)).transpose(1, 2) / math.sqrt(dh)
+                raise ValueError("this attention layer needs the pair embedding geo (B, L, G, S)")
+            qg = torch.einsum("bhld,hdg->blhg", q, self.geo / math.sqrt(dh))  # (B, L, h, G)
+            g = torch.matmul(qg, geo).transpose(1, 2)  # (B, L, h, S) -> (B, h, L, S)
             bias = g if bias is None else bias + g
         msg = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)  # (B, h, L, dh)
         msg = msg.transpose(1, 2).reshape(bsz, length, dim)
@@ -416,8 +422,8 @@ class AttentionLayer(nn.Module):
         return out
 
     def forward(self, x: Tensor, x_mask: Tensor, src: Tensor, src_mask: Tensor, geo: Tensor | None = None) -> Tensor:
-        """x (B, L, d), src (B, S, d) with masks; ``geo`` (B, L, S, G): pair embedding for the geometric term
-        (only for a layer built with ``geo_dim``)."""
+        """x (B, L, d), src (B, S, d) with masks; ``geo`` (B, L, G, S): pair embedding for the geometric term
+        (:func:`distance_embedding`; only for a layer built with ``geo_dim``)."""
         return self.attend(x, x_mask, self.project_query(x), *self.project_source(src), src_mask, geo)
 
 
