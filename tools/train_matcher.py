@@ -50,11 +50,16 @@ def card_text(run: Path, command: str) -> str:
                     f"{_fmt(r.get('val_ir_pct'))} | {_fmt(r.get('val_registered_pct'))} | {_fmt(r.get('val_far_ip_pct'))} | "
                     f"{_fmt(r.get('val_far_ir_pct'))} | {_fmt(r.get('val_far_registered_pct'))} | {_fmt(r.get('cum_train_s', 0) / 60)} |")
     aug = tr.get("augment", {})
+    arch = meta.get("architecture", {})
+    geo = (f", distance-aware self-attention ({arch.get('distance_embedding_dim')} RBFs over 0-{arch.get('distance_embedding_max_m')} m)"
+           if arch.get("self_attention_geometry") == "distance" else "")
+    epoch_s = [r.get("train_s", 0) + r.get("val_s", 0) for r in hist]
+    epoch_range = f"{min(epoch_s):.0f}-{max(epoch_s):.0f} s" if epoch_s else "n/a"
     return f"""# DeepSGM matcher weights (`deepsgm.pt`)
 
 Shipped weights of the DeepSGM instance matcher (paper §III-B..E), loaded explicitly by
 `DeepSGMMatcher(config, weights_path=...)` / `make_matcher(config)`. {size_kb:.0f} KB, {n_params} parameters,
-architecture `{meta.get('ablation')}` (hash `{meta.get('architecture_hash')}`, the default `matching` config),
+architecture `{meta.get('ablation')}`{geo} (hash `{meta.get('architecture_hash')}`, the default `matching` config),
 classes {', '.join(meta.get('class_names', []))}; torch {meta.get('torch_version')}.
 
 ## Data
@@ -77,7 +82,7 @@ z jitter {aug.get('z_jitter_m')} m, instance dropout up to {aug.get('max_dropout
 Seed {ex.get('seed')}; Adam, lr {tr.get('learning_rate')} x {tr.get('lr_decay_per_epoch')} per epoch, batch
 {tr.get('batch_size')} pairs, gradient clip {tr.get('grad_clip_norm')}; {tr.get('threads')} torch threads on CPU.
 Trained {len(hist)} epochs in {_fmt(last.get('cum_train_s', 0) / 60)} min wall time (validation included) on a
-2-core machine shared with other jobs (so fewer than 2 cores on average; epochs took 17-300 s with the load);
+2-core machine shared with other jobs (so fewer than 2 cores on average; epochs took {epoch_range} with the load);
 best epoch by `{ex.get('select_metric')}`: **{ex.get('epoch')}**, reached after {_fmt(ex.get('train_seconds', 0) / 60)} min.
 The training is deterministic per seed given the epoch count (pairs of epoch e come from `default_rng([seed, e])`);
 where the time budget ends it depends on the machine.

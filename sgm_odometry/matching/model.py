@@ -391,10 +391,16 @@ class AttentionLayer(nn.Module):
         k, v = self.kv(src).view(bsz, s_len, 2, self.heads, dim // self.heads).permute(2, 0, 3, 1, 4)
         return k, v
 
+    def geo_query(self, q: Tensor) -> Tensor:
+        """(B, L, h, G) queries of the geometric term, q W_h / sqrt(dh), for queries q (B, h, L, dh)."""
+        assert self.geo is not None
+        return torch.einsum("bhld,hdg->blhg", q, self.geo / math.sqrt(q.shape[-1]))
+
     def attend(self, x: Tensor, x_mask: Tensor, q: Tensor, k: Tensor, v: Tensor, src_mask: Tensor,
-               geo: Tensor | None = None) -> Tensor:
+               geo: Tensor | None = None, geo_bias: Tensor | None = None) -> Tensor:
         """The layer's output for queries x (B, L, d) from projected q (B, h, L, dh) and a source's k, v
-        (B, h, S, dh) (:meth:`project_query` / :meth:`project_source`, so a scene's projections can be cached)."""
+        (B, h, S, dh) (:meth:`project_query` / :meth:`project_source`, so a scene's projections can be cached).
+        The geometric term comes from ``geo`` (B, L, G, S), or precomputed as ``geo_bias`` (B, h, L, S)."""
         bsz, length, dim = x.shape
         dh = dim // self.heads
         # softmax(q k^T / sqrt(dh) + bias) v; bias -1e9 on padded keys: exp underflows to exactly 0, and a
@@ -404,11 +410,11 @@ class AttentionLayer(nn.Module):
         if self.training or not bool(src_mask.all()):
             bias = ((~src_mask).to(q.dtype) * -1e9)[:, None, None, :]
         if self.geo is not None:
-            if geo is None:
-                raise ValueError("this attention layer needs the pair embedding geo (B, L, G, S)")
-            qg = torch.einsum("bhld,hdg->blhg", q, self.geo / math.sqrt(dh))  # (B, L, h, G)
-            g = torch.matmul(qg, geo).transpose(1, 2)  # (B, L, h, S) -> (B, h, L, S)
-            bias = g if bias is None else bias + g
+            if geo_bias is None:
+                if geo is None:
+                    raise ValueError("this attention layer needs the pair embedding geo (B, L, G, S)")
+                geo_bias = torch.matmul(self.geo_query(q), geo).transpose(1, 2)  # (B, L, h, S) -> (B, h, L, S)
+            bias = geo_bias if bias is None else bias + geo_bias
         msg = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)  # (B, h, L, dh)
         msg = msg.transpose(1, 2).reshape(bsz, length, dim)
         if self.residual:
@@ -520,12 +526,21 @@ class DeepSGM(nn.Module):
         alone (encoders + self-attention), so a scene can be encoded once and matched against many."""
         enc = self.encode(batch)
         mask = batch.mask
-        geo = None
-        if self.geo_dim and len(self.self_attention):
+        kinds = [k for k in self.kinds if k in self.self_attention]
+        if not kinds:
+            return enc
+        layers = [self.self_attention[k] for k in kinds]
+        q = [layer.project_query(enc[k]) for k, layer in zip(kinds, layers)]
+        geo_bias: list[Tensor | None] = [None] * len(kinds)
+        if self.geo_dim:
+            # the geometric terms of all kinds in one batched product with the (B, L, G, S) embedding
             geo = distance_embedding(batch.centroids_m, self.geo_dim, self.cfg.distance_embedding_max_m)
-        for kind in self.kinds:
-            if kind in self.self_attention:  # each scene attends to itself
-                enc[kind] = self.self_attention[kind](enc[kind], mask, enc[kind], mask, geo)
+            qg = torch.cat([layer.geo_query(qk) for layer, qk in zip(layers, q)], 2)  # (B, L, kinds*h, G)
+            g = torch.matmul(qg, geo).transpose(1, 2)  # (B, kinds*h, L, S)
+            geo_bias = list(torch.split(g, [layer.heads for layer in layers], 1))
+        for kind, layer, qk, gb in zip(kinds, layers, q, geo_bias):  # each scene attends to itself
+            f = enc[kind]
+            enc[kind] = layer.attend(f, mask, qk, *layer.project_source(f), mask, geo_bias=gb)
         return enc
 
     def cross_features(self, ex: dict[str, Tensor], mask_x: Tensor, ey: dict[str, Tensor], mask_y: Tensor) -> tuple[Tensor, Tensor]:
