@@ -209,7 +209,10 @@ class DeepSGMMatcher:
         if names != self.class_names:
             raise ModelError(f"{path}: weights were trained for classes {list(names)}, config semantics.classes is {list(self.class_names)}")
         want = architecture_dict(self.cfg)
-        have = meta.get("architecture", {})
+        have = dict(meta.get("architecture", {}))
+        for key, (legacy, _) in _LATER_KEYS.items():  # files from before a key existed have its legacy value
+            if key in want and key not in have:
+                have[key] = legacy
         diff = sorted(k for k in set(want) | set(have) if want.get(k) != have.get(k))
         if diff:
             detail = ", ".join(f"{k}: file {have.get(k)!r} vs config {want.get(k)!r}" for k in diff[:4])

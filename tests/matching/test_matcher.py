@@ -136,3 +136,20 @@ def test_make_matcher_loads_configured_weights_or_returns_none(tmp_path: Path) -
     junk.write_bytes(b"x")
     with pytest.raises(ModelError):
         make_matcher(config_from_dict({"matching": {"weights_path": str(junk)}}))
+
+
+def test_geometry_key_is_part_of_the_architecture_check(tmp_path: Path) -> None:
+    plain = _weights(tmp_path)  # a file without the key (weights from before it existed look the same)
+    geo_cfg = config_from_dict({"matching": {"self_attention_geometry": "distance"}})
+    with pytest.raises(ModelError, match="self_attention_geometry: file 'none'"):
+        DeepSGMMatcher(geo_cfg).load_weights(plain)
+    torch.manual_seed(1)
+    geo = save_weights(DeepSGM(geo_cfg.matching, len(geo_cfg.semantics.classes)), tmp_path / "geo.pt",
+                       tuple(geo_cfg.semantics.classes))
+    assert read_weights(geo)[0]["architecture"]["self_attention_geometry"] == "distance"
+    m = DeepSGMMatcher(geo_cfg)
+    m.load_weights(geo)
+    p = pairs(9, (15,))[0]
+    assert m.match_detailed(p.x, p.graph_x, p.y, p.graph_y).assignment.shape == (len(p.x) + 1, len(p.y) + 1)
+    with pytest.raises(ModelError, match="self_attention_geometry"):
+        DeepSGMMatcher(config_from_dict({"matching": {"self_attention_geometry": "none"}})).load_weights(geo)
