@@ -314,5 +314,7 @@ segmentation:
     lovasz_weight: 1.0
     max_dropout: 0.1
     flip_y_prob: 0.5
+    intensity_scale: 0.0
+    intensity_noise: 0.0
     max_minutes: 55.0
     threads: 1

@@ -486,6 +486,10 @@ class SegmentationTrainingConfig(_Strict):
     lovasz_weight: float = Field(1.0, ge=0.0, description="weight of the Lovasz-softmax loss added to weighted CE (0: off)")
     max_dropout: float = Field(0.1, ge=0.0, lt=1.0, description="a fraction uniform in [0, max] of the pixels is blanked")
     flip_y_prob: float = Field(0.5, ge=0.0, le=1.0, description="probability of mirroring a crop (y -> -y)")
+    intensity_scale: float = Field(
+        0.0, ge=0.0, lt=1.0, description="crop intensities are scaled by a factor uniform in [1 - s, 1 + s] (0: off)"
+    )
+    intensity_noise: float = Field(0.0, ge=0.0, le=0.5, description="per-pixel intensity noise, sigma uniform in [0, this]")
     max_minutes: float = Field(55.0, ge=0.0, description="wall-clock budget of one training run (0: none)")
     threads: int = Field(1, ge=0, description="torch threads while training (0: leave torch's setting)")
 

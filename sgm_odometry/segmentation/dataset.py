@@ -146,6 +146,8 @@ class AugmentSettings:
     flip_y_prob: float = 0.5
     max_dropout: float = 0.1
     crop_width: int = 512
+    intensity_scale: float = 0.0
+    intensity_noise: float = 0.0
 
 
 def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.random.Generator,
@@ -168,6 +170,14 @@ def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.ran
         x, y = img[1].copy(), img[2].copy()
         img[1] = c * x - s * y
         img[2] = s * x + c * y
+    if aug.intensity_scale > 0 or aug.intensity_noise > 0:
+        # the simulator's reflectance model is narrower than real KITTI's: scale the crop's intensities by a
+        # factor uniform in [1 - s, 1 + s] and add per-pixel Gaussian noise (sigma uniform in [0, noise])
+        valid = img[0] > 0
+        inten = img[4] * np.float32(rng.uniform(1.0 - aug.intensity_scale, 1.0 + aug.intensity_scale))
+        if aug.intensity_noise > 0:
+            inten = inten + rng.normal(0.0, rng.uniform(0.0, aug.intensity_noise), inten.shape).astype(np.float32)
+        img[4] = np.where(valid, np.clip(inten, 0.0, 1.0), 0.0)
     if aug.max_dropout > 0:
         p = rng.uniform(0.0, aug.max_dropout)
         drop = rng.random(lab.shape) < p

@@ -385,7 +385,8 @@ def train_from_config(config: Any, source: Any, out_dir: Path | str, *, resume: 
                        lovasz_weight=tc.lovasz_weight, threads=tc.threads, seed=seed,
                        max_minutes=tc.max_minutes if max_minutes is None else float(max_minutes),
                        augment=AugmentSettings(flip_y_prob=tc.flip_y_prob, max_dropout=tc.max_dropout,
-                                               crop_width=tc.crop_width))
+                                               crop_width=tc.crop_width, intensity_scale=tc.intensity_scale,
+                                               intensity_noise=tc.intensity_noise))
     res = train_segmenter(train, val, out_dir, proj, list(config.semantics.classes), spec, st, resume=resume,
                           extra_metadata={"data": data}, on_epoch=on_epoch)
     return res, data

@@ -83,3 +83,18 @@ def test_dropout_and_crop() -> None:
     assert out.shape == (5, 64, 32) and lo.shape == (64, 32)
     dropped = out[0] == 0
     assert (lo[dropped] == 0).all() and (out[:, dropped] == 0).all()
+
+
+def test_intensity_jitter_changes_only_the_intensity_of_valid_pixels() -> None:
+    rng = np.random.default_rng(0)
+    img = rng.uniform(1, 2, (5, 64, 128)).astype(np.float32)
+    img[4] = rng.uniform(0.2, 0.4, (64, 128))
+    img[:, :, :10] = 0.0
+    lab = rng.integers(1, 20, (64, 128))
+    aug = AugmentSettings(random_yaw=False, flip_y_prob=0.0, max_dropout=0.0, crop_width=128, intensity_scale=0.5,
+                          intensity_noise=0.1)
+    out, lo = augment(img, lab, np.random.default_rng(1), aug)
+    np.testing.assert_array_equal(out[:4], img[:4])
+    np.testing.assert_array_equal(lo, lab)
+    assert (out[4, :, :10] == 0).all() and out[4].min() >= 0 and out[4].max() <= 1
+    assert not np.allclose(out[4, :, 10:], img[4, :, 10:])
