@@ -69,7 +69,7 @@ matching:
   attention_heads: 4
   attention_residual: true
   attention_ffn: false
-  self_attention_geometry: none
+  self_attention_geometry: distance
   distance_embedding_dim: 24
   distance_embedding_max_m: 60.0
   use_shape_branch: true

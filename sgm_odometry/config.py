@@ -247,7 +247,7 @@ class MatchingConfig(_Strict):
     )
     attention_ffn: bool = Field(False, description="feed-forward block after each attention (with attention_residual)")
     self_attention_geometry: Literal["none", "distance"] = Field(
-        "none",
+        "distance",
         description="distance: self-attention logits get a query-dependent term of the embedded centroid distance to every "
         "other instance of the scene (rigid-invariant, GeoTransformer-style), so features encode the whole layout, not "
         "only the kNN neighbourhood that partial overlap changes",

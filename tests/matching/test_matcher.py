@@ -139,7 +139,8 @@ def test_make_matcher_loads_configured_weights_or_returns_none(tmp_path: Path) -
 
 
 def test_geometry_key_is_part_of_the_architecture_check(tmp_path: Path) -> None:
-    plain = _weights(tmp_path)  # a file without the key (weights from before it existed look the same)
+    # a file of the network without the geometric term: no key in its architecture (as files from before it existed)
+    plain = _weights(tmp_path, config_from_dict({"matching": {"self_attention_geometry": "none"}}))
     geo_cfg = config_from_dict({"matching": {"self_attention_geometry": "distance"}})
     with pytest.raises(ModelError, match="self_attention_geometry: file 'none'"):
         DeepSGMMatcher(geo_cfg).load_weights(plain)

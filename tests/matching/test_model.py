@@ -197,7 +197,7 @@ def test_distance_geometry_changes_the_output_and_old_files_keep_their_architect
 
     p = pairs(8, (20,))[0]
     bx, by = collate_instances([p.x], [p.graph_x]), collate_instances([p.y], [p.graph_y])
-    plain = small_model(seed=5).eval()
+    plain = small_model(seed=5, self_attention_geometry="none").eval()
     geo = small_model(seed=5, self_attention_geometry="distance").eval()
     with torch.no_grad():
         assert not torch.allclose(plain(bx, by).exp(), geo(bx, by).exp(), atol=1e-3)
