@@ -157,10 +157,11 @@ def test_max_iterations_bounds_icp_and_default_equals_kiss(sequence):
     guess = gt[6] @ se3(yaw_deg=0.3, t=(0.25, -0.15, 0.0))
     full = odo.estimate(scans[6], initial_guess=guess)
     same = odo.estimate(scans[6], initial_guess=guess, max_iterations=CFG.max_iterations + 10)
-    np.testing.assert_array_equal(full.T_world_lidar, same.T_world_lidar)
+    # same Registration object; TBB's parallel reductions may reorder sums, so not bit-equal in every run
+    np.testing.assert_allclose(full.T_world_lidar, same.T_world_lidar, atol=1e-6)
     one = odo.estimate(scans[6], initial_guess=guess, max_iterations=1)
     assert _err(one.T_world_lidar, full.T_world_lidar)[0] > 1e-3  # one Gauss-Newton step is not converged
     assert _err(one.T_world_lidar, guess)[0] > 1e-3  # ... but it did move from the guess
     assert _err(full.T_world_lidar, gt[6])[0] < 0.05
     again = odo.estimate(scans[6], initial_guess=guess, max_iterations=1)  # cached Registration, same result
-    np.testing.assert_array_equal(one.T_world_lidar, again.T_world_lidar)
+    np.testing.assert_allclose(one.T_world_lidar, again.T_world_lidar, atol=1e-6)
