@@ -133,7 +133,7 @@ frontend:
   max_coarse_fine_translation_m: 1.0
   max_coarse_fine_rotation_deg: 3.0
   seeded_icp_max_iterations: null
-  prefetch_worker: true
+  prefetch_worker: false
 backend:
   odometry_sigma_rot_rad: 0.002
   odometry_sigma_trans_m: 0.02
@@ -157,7 +157,7 @@ loop_closure:
   min_local_score: 0.3
   radius_m: 0.0
   radius_top_k: 2
-  worker_process: true
+  worker_process: false
   max_verifications: 5
   max_accepted: 1
   max_drift_fraction: 0.1

@@ -197,7 +197,7 @@ class FrontendConfig(_Strict):
         None, ge=1, description="ICP seeded by the instance estimate stops after this many iterations (null: odometry.kiss_icp.max_iterations)"
     )
     prefetch_worker: bool = Field(
-        True, description="run scan loading + instances + matching in a worker process ahead of registration (runs of >= 50 frames; same results)"
+        False, description="run scan loading + instances + matching in a worker process ahead of registration (runs of >= 50 frames; same results; no gain on 2 cores, where KISS-ICP already uses both)"
     )
 
 
@@ -350,7 +350,7 @@ class LoopClosureConfig(_Strict):
     )
     radius_top_k: int = Field(2, ge=0, le=100, description="at most this many radius candidates (most similar first)")
     worker_process: bool = Field(
-        True, description="keyframe storage, retrieval and verification in a worker process, off registration's path (runs of >= 50 frames; same decisions, reported when ready)"
+        False, description="keyframe storage, retrieval and verification in a worker process, off registration's path (runs of >= 50 frames; same decisions, reported when ready; for > 2 cores)"
     )
     max_verifications: int = Field(5, ge=1, le=100, description="at most this many candidates verified per query")
     max_accepted: int = Field(1, ge=1, le=100, description="stop verifying a query after this many accepted loops")
