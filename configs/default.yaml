@@ -132,6 +132,8 @@ frontend:
   min_matches: 4
   max_coarse_fine_translation_m: 1.0
   max_coarse_fine_rotation_deg: 3.0
+  seed_agree_translation_m: 0.2
+  seed_agree_rotation_deg: 1.0
   seeded_icp_max_iterations: null
   prefetch_worker: false
 backend:

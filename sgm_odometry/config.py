@@ -193,6 +193,11 @@ class FrontendConfig(_Strict):
     max_coarse_fine_rotation_deg: float = Field(
         3.0, gt=0.0, description="ICP result rotated more than this from the instance estimate: fall back"
     )
+    seed_agree_translation_m: float = Field(
+        0.2, ge=0.0, description="instance estimate within this distance of KISS-ICP's motion-model prediction "
+        "(and within seed_agree_rotation_deg): ICP starts from the prediction instead (0: always start from the instance estimate)"
+    )
+    seed_agree_rotation_deg: float = Field(1.0, ge=0.0, description="rotation part of seed_agree_translation_m")
     seeded_icp_max_iterations: int | None = Field(
         None, ge=1, description="ICP seeded by the instance estimate stops after this many iterations (null: odometry.kiss_icp.max_iterations)"
     )

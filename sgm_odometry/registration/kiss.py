@@ -217,6 +217,13 @@ class KissOdometry:
             registered = True
         return KissEstimate(T, pred, guess, frame_downsample, source, sigma, registered)
 
+    def prediction(self) -> Array:
+        """(4, 4) constant-velocity prediction ``last_pose @ last_delta`` of the next ``T_world_lidar``
+        (a pending frame is committed first)."""
+        self.flush()
+        k = self._kiss
+        return np.asarray(k.last_pose @ k.last_delta, dtype=np.float64)
+
     def estimate(
         self,
         points: NDArray[np.floating],

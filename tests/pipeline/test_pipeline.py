@@ -168,3 +168,18 @@ def test_loop_closer_worker_reports_the_in_process_decisions(sim_root: Path, tmp
     assert len(want) > 0  # the settings make the short sequence verify candidates
     assert decisions(got.run_dir) == want
     assert got.loops_accepted == ref.loops_accepted
+
+
+def test_motion_model_seed_when_it_agrees_with_the_instance_estimate(sim_root: Path, tmp_path: Path) -> None:
+    """With seed_agree_* set, frames whose instance estimate agrees with KISS-ICP's prediction start ICP from
+    the prediction (recorded in the reason) and end at the same optimum as ICP from the instance estimate."""
+    ds = KittiDataset(sim_root, "00")
+    ref = run_sequence(ds, config_from_dict({"frontend": {"seed_agree_translation_m": 0.0}}), tmp_path / "ref")
+    got = run_sequence(
+        ds, config_from_dict({"frontend": {"seed_agree_translation_m": 5.0, "seed_agree_rotation_deg": 30.0}}), tmp_path / "agree"
+    )
+    seeded = [r for r in _stats(got.run_dir) if r["path"] == "deepsgm" and "motion model" in r["reason"]]
+    assert len(seeded) > 0
+    assert not any("motion model" in r["reason"] for r in _stats(ref.run_dir))
+    d = np.linalg.norm(got.odometry_poses_lidar[:, :3, 3] - ref.odometry_poses_lidar[:, :3, 3], axis=1)
+    assert d.max() < 0.05, d
