@@ -134,6 +134,7 @@ frontend:
   max_coarse_fine_rotation_deg: 3.0
   seed_agree_translation_m: 0.2
   seed_agree_rotation_deg: 1.0
+  min_inliers_against_prediction: 8
   seeded_icp_max_iterations: null
   prefetch_worker: false
 backend:

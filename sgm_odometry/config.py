@@ -198,6 +198,10 @@ class FrontendConfig(_Strict):
         "(and within seed_agree_rotation_deg): ICP starts from the prediction instead (0: always start from the instance estimate)"
     )
     seed_agree_rotation_deg: float = Field(1.0, ge=0.0, description="rotation part of seed_agree_translation_m")
+    min_inliers_against_prediction: int = Field(
+        8, ge=3, description="an instance estimate that disagrees with KISS-ICP's prediction (beyond seed_agree_*) "
+        "needs at least this many RANSAC inliers to override it; fewer: fall back to KISS-ICP"
+    )
     seeded_icp_max_iterations: int | None = Field(
         None, ge=1, description="ICP seeded by the instance estimate stops after this many iterations (null: odometry.kiss_icp.max_iterations)"
     )

@@ -328,24 +328,30 @@ class SlamPipeline:
         if T_prev_curr is not None and self._prev is not None:
             T_init = self._prev[3] @ T_prev_curr
             fe = self.config.frontend
-            seed = T_init
-            if fe.seed_agree_translation_m > 0.0:
+            seed: NDArray[np.float64] | None = T_init
+            T_pred = self._kiss.prediction()
+            agree = se3_inverse(T_init) @ T_pred
+            pt, pr = float(np.linalg.norm(agree[:3, 3])), _rot_deg(agree)
+            if pt <= fe.seed_agree_translation_m and pr <= fe.seed_agree_rotation_deg:
                 # both estimates agree: ICP from KISS-ICP's own prediction ends at the same optimum, and
                 # cheaper; the instance estimate still checks the result below
-                T_pred = self._kiss.prediction()
-                agree = se3_inverse(T_init) @ T_pred
-                if (np.linalg.norm(agree[:3, 3]) <= fe.seed_agree_translation_m
-                        and _rot_deg(agree) <= fe.seed_agree_rotation_deg):
-                    seed = T_pred
-                    reason = "ICP seeded by the motion model (agrees with the instance estimate)"
-            est = self._kiss.estimate(scan.points, initial_guess=seed, max_iterations=fe.seeded_icp_max_iterations)
-            dev = se3_inverse(T_init) @ est.T_world_lidar
-            dt, dr = float(np.linalg.norm(dev[:3, 3])), _rot_deg(dev)
-            if dt <= fe.max_coarse_fine_translation_m and dr <= fe.max_coarse_fine_rotation_deg:
-                path = PATH_DEEPSGM
-            else:
-                reason = f"ICP left the instance estimate ({dt:.2f} m, {dr:.1f} deg)"
+                seed = T_pred
+                reason = "ICP seeded by the motion model (agrees with the instance estimate)"
+            elif n_inliers < fe.min_inliers_against_prediction:
+                # a few-inlier instance estimate far from the motion model is more likely a wrong match
+                seed = None
+                reason = f"instance estimate ({n_inliers} inliers) disagrees with the motion model ({pt:.2f} m, {pr:.1f} deg)"
+            if seed is None:
                 est = self._kiss.estimate(scan.points)
+            else:
+                est = self._kiss.estimate(scan.points, initial_guess=seed, max_iterations=fe.seeded_icp_max_iterations)
+                dev = se3_inverse(T_init) @ est.T_world_lidar
+                dt, dr = float(np.linalg.norm(dev[:3, 3])), _rot_deg(dev)
+                if dt <= fe.max_coarse_fine_translation_m and dr <= fe.max_coarse_fine_rotation_deg:
+                    path = PATH_DEEPSGM
+                else:
+                    reason = f"ICP left the instance estimate ({dt:.2f} m, {dr:.1f} deg)"
+                    est = self._kiss.estimate(scan.points)
         else:
             est = self._kiss.estimate(scan.points)
         self._kiss.commit(est)
