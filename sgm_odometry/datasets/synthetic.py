@@ -6,6 +6,7 @@ simulator's bounded tile/scene caches is kept between calls.
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -14,6 +15,27 @@ from numpy.typing import NDArray
 
 from sgm_odometry.io.calib import Calib
 from sgm_odometry.types import Scan
+
+
+def simulation_seed(seed: int, sequence: str) -> int:
+    """World seed of simulated training sequence XX: ``seed * 1000 + int(XX)`` (a hash for non-numeric names), so
+    sequences differ (the KITTI routes all start at the origin)."""
+    try:
+        num = int(sequence)
+    except ValueError:
+        num = int(hashlib.sha256(sequence.encode()).hexdigest()[:6], 16)
+    return int(seed) * 1000 + num
+
+
+def simulator_code_hash() -> str:
+    """Hash of the simulator's source files (``sgm_odometry/simulation/*.py``): caches of simulated training data
+    key on it, so they are regenerated when the simulator changes."""
+    import sgm_odometry.simulation as sim
+
+    h = hashlib.sha256()
+    for f in sorted(Path(sim.__file__).parent.glob("*.py")):
+        h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:16]
 
 
 class SyntheticDataset:

@@ -32,6 +32,7 @@ import numpy as np
 import torch
 
 from sgm_odometry.config import Config
+from sgm_odometry.datasets.synthetic import simulation_seed
 from sgm_odometry.errors import DataError, ModelError
 from sgm_odometry.matching.batching import collate_instances, collate_matches
 from sgm_odometry.matching.loss import matching_loss
@@ -78,33 +79,15 @@ class DataSpec:
     labels_dir: Path | None = None
 
 
-def simulation_seed(seed: int, sequence: str) -> int:
-    """World seed of a simulated sequence: distinct per sequence (the KITTI routes all start at the origin)."""
-    try:
-        num = int(sequence)
-    except ValueError:
-        num = int(hashlib.sha256(sequence.encode()).hexdigest()[:6], 16)
-    return int(seed) * 1000 + num
-
-
 def _file_sha(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16]
 
-
-def simulator_code_hash() -> str:
-    """Hash of the simulator's source files: cached simulated instances are regenerated when it changes."""
-    import sgm_odometry.simulation as sim
-
-    h = hashlib.sha256()
-    for f in sorted(Path(sim.__file__).parent.glob("*.py")):
-        h.update(f.name.encode() + f.read_bytes())
-    return h.hexdigest()[:16]
 
 
 def open_source(spec: DataSpec, sequence: str, config: Config, seed: int) -> tuple[Any, dict[str, Any]]:
     """(dataset, source description for the cache key) of one sequence. Raises DataError."""
     if spec.kind == "simulate":
-        from sgm_odometry.datasets.synthetic import SyntheticDataset
+        from sgm_odometry.datasets.synthetic import SyntheticDataset, simulator_code_hash
 
         if spec.poses_dir is None:
             raise DataError("simulated training needs a folder of KITTI pose files (--poses-dir)")

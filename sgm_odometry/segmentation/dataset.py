@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from sgm_odometry.datasets.synthetic import simulation_seed
 from sgm_odometry.errors import DataError
 from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.segmentation.projection import ProjectionParams, project, project_labels
@@ -32,15 +33,6 @@ from sgm_odometry.types import Scan
 log = logging.getLogger(__name__)
 
 N_TRAIN_CLASSES = 20  # SemanticKITTI train ids 0..19 (0 = unlabelled)
-
-
-def simulation_seed(seed: int, sequence: str) -> int:
-    """World seed of a simulated sequence (same convention as matcher training: seed * 1000 + int(XX))."""
-    try:
-        num = int(sequence)
-    except ValueError:
-        num = int(hashlib.sha256(sequence.encode()).hexdigest()[:6], 16)
-    return int(seed) * 1000 + num
 
 
 def select_frames(frame_indices: NDArray[np.int64], stride: int, offset: int = 0, max_frames: int | None = None) -> NDArray[np.int64]:
@@ -203,7 +195,7 @@ class DataSource:
 def open_sequence(source: DataSource, sequence: str, seed: int, simulation_config: Any = None) -> tuple[Any, dict[str, Any]]:
     """(Dataset, source description) of one sequence; raises DataError with what to pass."""
     if source.kind == "simulate":
-        from sgm_odometry.datasets.synthetic import SyntheticDataset
+        from sgm_odometry.datasets.synthetic import SyntheticDataset, simulator_code_hash
 
         if source.poses_dir is None:
             raise DataError("simulated segmenter training needs a folder of KITTI pose files (--poses-dir)")
@@ -214,7 +206,7 @@ def open_sequence(source: DataSource, sequence: str, seed: int, simulation_confi
         ds = SyntheticDataset(poses_file=pf, seed=sseed, sequence=sequence, config=simulation_config)
         sim = simulation_config.model_dump(mode="json") if hasattr(simulation_config, "model_dump") else None
         desc = {"kind": "simulate", "sequence": sequence, "poses_sha": hashlib.sha256(pf.read_bytes()).hexdigest()[:16],
-                "seed": sseed, "simulation": sim, "simulator_code": _simulator_code_hash()}
+                "seed": sseed, "simulation": sim, "simulator_code": simulator_code_hash()}
         return ds, desc
     if source.kind == "kitti":
         from sgm_odometry.datasets.kitti import KittiDataset
@@ -225,14 +217,6 @@ def open_sequence(source: DataSource, sequence: str, seed: int, simulation_confi
         return ds, {"kind": "kitti", "sequence": sequence, "root": str(Path(source.root).resolve())}
     raise DataError(f"unknown data kind {source.kind!r} (simulate or kitti)")
 
-
-def _simulator_code_hash() -> str:
-    import sgm_odometry.simulation as sim
-
-    h = hashlib.sha256()
-    for f in sorted(Path(sim.__file__).parent.glob("*.py")):
-        h.update(f.name.encode() + f.read_bytes())
-    return h.hexdigest()[:16]
 
 
 def cache_sequences(source: DataSource, sequences: Iterable[str], cache_root: Path, params: ProjectionParams, seed: int,
