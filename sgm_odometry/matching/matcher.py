@@ -235,12 +235,14 @@ class DeepSGMMatcher:
         threads_before = torch.get_num_threads()
         if self.cfg.inference_threads and self.cfg.inference_threads != threads_before:
             torch.set_num_threads(self.cfg.inference_threads)
-        self.model.eval()
+        if was_training:  # ``eval()`` walks every submodule: only when needed (it costs ~1 ms per call)
+            self.model.eval()
         try:
             with torch.inference_mode():
                 yield
         finally:
-            self.model.train(was_training)
+            if was_training:
+                self.model.train(True)
             if torch.get_num_threads() != threads_before:
                 torch.set_num_threads(threads_before)
 
@@ -292,7 +294,7 @@ class DeepSGMMatcher:
         with self._inference():
             fx, fy = self.model.cached_features(enc_x.features, enc_x.mask, enc_y.features, enc_y.mask)
             log_p = self.model.log_assignment(fx, fy, enc_x.mask, enc_y.mask, fast_sinkhorn=True)[0]
-        prob = torch.exp(log_p).double().cpu().numpy()
+            prob = torch.exp(log_p).double().cpu().numpy()  # inside: with the inference thread count
         matches = hard_matches(prob, self.cfg.match_threshold)
         status = "ok" if len(matches) else "no_match_above_threshold"
         return MatchResult(matches, prob, status)
