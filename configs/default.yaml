@@ -84,6 +84,7 @@ matching:
 registration:
   coarse:
     ransac_hypotheses: 1000
+    ransac_confidence: 0.9999
     ransac_inlier_threshold_m: 1.0
     min_triangle_area_m2: 0.5
     min_spread_m: 0.2
@@ -181,6 +182,7 @@ loop_closure:
     registration:
       coarse:
         ransac_hypotheses: 2000
+        ransac_confidence: 0.9999
         ransac_inlier_threshold_m: 1.0
         min_triangle_area_m2: 0.5
         min_spread_m: 0.2
@@ -278,6 +280,7 @@ training:
 segmentation:
   weights_path: null
   inference_threads: 1
+  intensity_normalisation: quantile
   knn_window: 5
   knn_k: 5
   knn_cutoff_m: 1.0
@@ -319,5 +322,10 @@ segmentation:
     flip_y_prob: 0.5
     intensity_scale: 0.0
     intensity_noise: 0.0
+    range_noise_m: 0.0
+    ring_dropout: 0.0
+    height_jitter_m: 0.0
+    pitch_jitter_deg: 0.0
+    roll_jitter_deg: 0.0
     max_minutes: 55.0
     threads: 1

@@ -93,6 +93,10 @@ class CoarseRegistrationConfig(_Strict):
     """RANSAC + weighted Kabsch on matched instance centroids (registration/coarse.py)."""
 
     ransac_hypotheses: int = Field(1000, ge=1, le=100000, description="minimal 3-point samples drawn per pair")
+    ransac_confidence: float = Field(
+        0.9999, gt=0.0, le=1.0,
+        description="stop scoring samples once an all-inlier one is found with this probability at the best inlier ratio so far (1: score all ransac_hypotheses)",
+    )
     ransac_inlier_threshold_m: float = Field(
         1.0, gt=0.0, description="a match is an inlier when its transformed source centroid is this close to the target"
     )
@@ -499,6 +503,11 @@ class SegmentationTrainingConfig(_Strict):
         0.0, ge=0.0, lt=1.0, description="crop intensities are scaled by a factor uniform in [1 - s, 1 + s] (0: off)"
     )
     intensity_noise: float = Field(0.0, ge=0.0, le=0.5, description="per-pixel intensity noise, sigma uniform in [0, this]")
+    range_noise_m: float = Field(0.0, ge=0.0, le=1.0, description="points move along their ray by noise of sigma uniform in [0, this] [m]")
+    ring_dropout: float = Field(0.0, ge=0.0, lt=1.0, description="a fraction uniform in [0, this] of the rows (laser rings) is blanked")
+    height_jitter_m: float = Field(0.0, ge=0.0, le=1.0, description="z of a crop shifts by an offset uniform in [-this, this] [m]")
+    pitch_jitter_deg: float = Field(0.0, ge=0.0, le=10.0, description="x, y, z rotate about y by an angle uniform in [-this, this]")
+    roll_jitter_deg: float = Field(0.0, ge=0.0, le=10.0, description="x, y, z rotate about x by an angle uniform in [-this, this]")
     max_minutes: float = Field(55.0, ge=0.0, description="wall-clock budget of one training run (0: none)")
     threads: int = Field(1, ge=0, description="torch threads while training (0: leave torch's setting)")
 
@@ -510,6 +519,11 @@ class SegmentationConfig(_Strict):
         None, description="segmenter weights (.pt); null: the weights shipped in sgm_odometry/segmentation/weights/segmenter.pt"
     )
     inference_threads: int = Field(1, ge=0, description="torch threads while segmenting (0: leave torch's setting)")
+    intensity_normalisation: Literal["none", "quantile", "quantile_running"] = Field(
+        "quantile", description="intensity histogram matching onto the training data's reference quantiles (stored in "
+        "the weights; weights without them run on raw intensities): quantile matches each scan's distribution, "
+        "quantile_running a running estimate over the scans so far (the sensor's); training uses and stores it"
+    )
     knn_window: int = Field(5, ge=1, le=15, description="kNN clean-up: odd side of the pixel window searched per point")
     knn_k: int = Field(5, ge=1, le=100, description="kNN clean-up: voting neighbours")
     knn_cutoff_m: float = Field(1.0, gt=0.0, description="kNN clean-up: neighbours farther in range do not vote")

@@ -131,6 +131,20 @@ def _sample_triplets(n: int, n_hyp: int, rng: np.random.Generator) -> NDArray[np
     return idx[~dup].astype(np.int64)
 
 
+#: hypotheses scored per round when RANSAC stops adaptively
+RANSAC_CHUNK = 64
+
+
+def _enough_samples(n_scored: int, inlier_ratio: float, confidence: float) -> bool:
+    """Whether ``n_scored`` minimal 3-point samples find an all-inlier one with ``confidence`` at ``inlier_ratio``."""
+    p_good = inlier_ratio**3
+    if p_good >= 1.0:
+        return True
+    if p_good <= 0.0:
+        return False
+    return n_scored >= np.log(1.0 - confidence) / np.log1p(-p_good)
+
+
 def _triangle_area(p: Array) -> Array:
     """(H,) areas [m^2] of (H, 3, 3) triangles."""
     return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
@@ -200,6 +214,8 @@ def ransac_kabsch(
     thr = cfg.ransac_inlier_threshold_m
     rng = np.random.default_rng(cfg.seed)
     trip = _sample_triplets(n, cfg.ransac_hypotheses, rng)
+    if cfg.ransac_confidence < 1.0:
+        trip = trip[rng.permutation(trip.shape[0])]  # exhaustive triplets come sorted: stop on a random subset
     ps, pd = src[trip], dst[trip]  # (H,3,3)
     ok = (_triangle_area(ps) >= cfg.min_triangle_area_m2) & (_triangle_area(pd) >= cfg.min_triangle_area_m2)
     # rigid-invariant pre-check: the three side lengths must agree in both frames
@@ -212,12 +228,15 @@ def ransac_kabsch(
             f"{REASON_NO_VALID_SAMPLE}: no non-degenerate, length-consistent 3-point sample among {n} matches", n
         )
 
-    T_h = kabsch_batched(ps, pd)  # (H,4,4)
-    # score in chunks to bound memory at H x L
+    # score in chunks (bounded memory at chunk x L); with ransac_confidence < 1 stop once the best inlier
+    # ratio w makes a better minimal sample unlikely: N = log(1 - confidence) / log(1 - w^3) samples
     best_count, best_cost, best_T = -1, np.inf, np.eye(4)
-    chunk = max(1, 2_000_000 // max(n, 1))
+    adaptive = cfg.ransac_confidence < 1.0
+    chunk = min(max(1, 2_000_000 // max(n, 1)), RANSAC_CHUNK if adaptive else n_hyp)
+    n_scored = 0
     for s in range(0, n_hyp, chunk):
-        r = _residuals(T_h[s : s + chunk], src, dst)  # (h, L)
+        T_h = kabsch_batched(ps[s : s + chunk], pd[s : s + chunk])  # (h,4,4)
+        r = _residuals(T_h, src, dst)  # (h, L)
         counts = (r < thr).sum(axis=1)
         cost = np.minimum(r, thr) ** 2
         cost = cost.sum(axis=1)
@@ -225,7 +244,11 @@ def ransac_kabsch(
         order = np.lexsort((cost, -counts))
         k = int(order[0])
         if counts[k] > best_count or (counts[k] == best_count and cost[k] < best_cost):
-            best_count, best_cost, best_T = int(counts[k]), float(cost[k]), T_h[s + k]
+            best_count, best_cost, best_T = int(counts[k]), float(cost[k]), T_h[k]
+        n_scored = min(s + chunk, n_hyp)
+        if adaptive and n_scored < n_hyp and _enough_samples(n_scored, best_count / n, cfg.ransac_confidence):
+            break
+    n_hyp = n_scored
 
     T = best_T
     inl = np.flatnonzero(_residuals(T, src, dst) < thr)
