@@ -126,7 +126,7 @@ odometry:
     max_iterations: 500
     convergence_criterion: 0.0001
     max_threads: 0
-    correct_kitti_scan: false
+    correct_kitti_scan: auto
 frontend:
   use_matcher: true
   min_instances: 6
@@ -327,5 +327,6 @@ segmentation:
     height_jitter_m: 0.0
     pitch_jitter_deg: 0.0
     roll_jitter_deg: 0.0
+    intensity_dropout: 0.0
     max_minutes: 55.0
     threads: 1

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from sgm_odometry.config import Config
+from sgm_odometry.config import Config, resolve_for_dataset
 from sgm_odometry.datasets.base import Dataset
 from sgm_odometry.errors import DataError
 
@@ -37,8 +37,11 @@ def run_kiss_baseline(
     """Plain KISS-ICP (``KissICP.register_frame`` semantics, same ``odometry.kiss_icp`` settings) over ``frames``.
 
     Scan loading is excluded from the per-frame times; unreadable scans are skipped, as in the pipeline.
+    ``auto`` settings are decided for the dataset as in ``run_sequence``.
     """
     from sgm_odometry.registration.kiss import KissOdometry
+
+    config = resolve_for_dataset(config, bool(getattr(dataset, "simulated", False)))
 
     frames = dataset.frame_indices if frames is None else frames
     kiss = KissOdometry(config.odometry.kiss_icp)

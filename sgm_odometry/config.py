@@ -174,8 +174,10 @@ class KissIcpConfig(_Strict):
     max_iterations: int = Field(500, ge=1, description="ICP iterations per frame")
     convergence_criterion: float = Field(1e-4, gt=0.0, description="ICP stops when the update norm is below this")
     max_threads: int = Field(0, ge=0, description="registration threads (0: automatic)")
-    correct_kitti_scan: bool = Field(
-        False, description="apply KISS-ICP's KITTI vertical-angle correction (real KITTI scans only)"
+    correct_kitti_scan: bool | Literal["auto"] = Field(
+        "auto", description="KISS-ICP's KITTI vertical-angle correction (0.205 deg, IMLS-SLAM) of the scans it registers; "
+        "auto: on for KITTI-layout data without the simulator's sequences/XX/simulation.json marker (real KITTI), "
+        "off for simulated data; set false for other sensors"
     )
 
 
@@ -508,6 +510,7 @@ class SegmentationTrainingConfig(_Strict):
     height_jitter_m: float = Field(0.0, ge=0.0, le=1.0, description="z of a crop shifts by an offset uniform in [-this, this] [m]")
     pitch_jitter_deg: float = Field(0.0, ge=0.0, le=10.0, description="x, y, z rotate about y by an angle uniform in [-this, this]")
     roll_jitter_deg: float = Field(0.0, ge=0.0, le=10.0, description="x, y, z rotate about x by an angle uniform in [-this, this]")
+    intensity_dropout: float = Field(0.0, ge=0.0, le=1.0, description="probability that a crop's intensities are replaced by their median")
     max_minutes: float = Field(55.0, ge=0.0, description="wall-clock budget of one training run (0: none)")
     threads: int = Field(1, ge=0, description="torch threads while training (0: leave torch's setting)")
 
@@ -620,3 +623,13 @@ def load_config(path: Path | str | None = None, overrides: dict[str, Any] | None
 def dump_config(config: Config) -> str:
     """The config as YAML text, every key, in declaration order."""
     return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False, default_flow_style=False)
+
+
+def resolve_for_dataset(config: Config, simulated: bool) -> Config:
+    """``config`` with its data-dependent ``auto`` settings decided for a dataset (``simulated``: written by the
+    simulator): ``odometry.kiss_icp.correct_kitti_scan`` auto -> not simulated. Other settings unchanged."""
+    kiss = config.odometry.kiss_icp
+    if kiss.correct_kitti_scan != "auto":
+        return config
+    odo = config.odometry.model_copy(update={"kiss_icp": kiss.model_copy(update={"correct_kitti_scan": not simulated})})
+    return config.model_copy(update={"odometry": odo})

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from sgm_odometry.config import Config, dump_config, load_config
+from sgm_odometry.config import Config, dump_config, load_config, resolve_for_dataset
 from sgm_odometry.datasets.base import Dataset
 from sgm_odometry.errors import DataError, RunError
 from sgm_odometry.io.loops_csv import LoopRecord
@@ -327,8 +327,10 @@ def run_sequence(
     and the reason, and the odometry continues from the next scan (KISS-ICP's motion model bridges the gap).
     Ctrl-C stops cleanly: everything written so far stays valid and ``resume=True`` continues.
     ``logger_factory(run_dir, append)`` builds the FrameLogger (a rerun recording in the run directory;
-    ``append`` when resuming).
+    ``append`` when resuming). ``auto`` settings are decided for the dataset first (``resolve_for_dataset``;
+    the run's config.yaml holds the decided values).
     """
+    config = resolve_for_dataset(config, bool(getattr(dataset, "simulated", False)))
     run_dir = make_run_dir(out, runs_base, resume=resume)
     state = read_resume_state(run_dir) if resume else None
     if resume:

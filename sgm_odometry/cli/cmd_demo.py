@@ -28,6 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _ensure_simulated(root: Path, route_name: str, frames: int | None, seed: int, config: Any) -> None:
+    from sgm_odometry.io.provenance import read_simulation_marker, write_simulation_marker
     from sgm_odometry.simulation import LidarSimulator, SimSettings, make_route, write_sequence
 
     seq = root / "sequences" / "00"
@@ -36,6 +37,8 @@ def _ensure_simulated(root: Path, route_name: str, frames: int | None, seed: int
     have = len(list((seq / "velodyne").glob("*.bin"))) if (seq / "velodyne").is_dir() else 0
     if have >= need and (root / "poses" / "00.txt").is_file():
         print(f"demo data: {seq} ({have} frames, simulated earlier)")
+        if read_simulation_marker(seq) is None:  # simulated by a version that wrote no marker
+            write_simulation_marker(seq, {"route": route_name, "seed": seed, "note": "marker added by the demo"})
         return
     from tqdm import tqdm
 

@@ -18,6 +18,7 @@ from sgm_odometry.errors import DataError
 from sgm_odometry.io.calib import Calib, read_calib
 from sgm_odometry.io.pointcloud import decode_labels, read_bin, read_label
 from sgm_odometry.io.poses import read_kitti_poses, read_times
+from sgm_odometry.io.provenance import read_simulation_marker
 from sgm_odometry.types import Scan, Trajectory
 
 log = logging.getLogger(__name__)
@@ -71,6 +72,7 @@ class KittiDataset:
         self._gt_cam: Trajectory | None = self._read_gt()
         times_path = self.seq_dir / "times.txt"
         self._times = read_times(times_path) if times_path.is_file() else None
+        self._simulation = read_simulation_marker(self.seq_dir)
 
     # -- metadata -----------------------------------------------------------------------------------
 
@@ -99,6 +101,11 @@ class KittiDataset:
     @property
     def calib(self) -> Calib:
         return self._calib
+
+    @property
+    def simulated(self) -> bool:
+        """Whether the sequence was written by the simulator (``sequences/XX/simulation.json`` exists)."""
+        return self._simulation is not None
 
     @property
     def has_labels(self) -> bool:

@@ -53,6 +53,11 @@ class PredictedLabelsDataset:
         return self.base.calib
 
     @property
+    def simulated(self) -> bool:
+        """Whether the wrapped sequence is simulated (see ``KittiDataset.simulated``)."""
+        return bool(getattr(self.base, "simulated", False))
+
+    @property
     def has_labels(self) -> bool:
         """Every scan gets predicted labels."""
         return True

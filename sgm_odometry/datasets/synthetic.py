@@ -60,6 +60,11 @@ class SyntheticDataset:
         self._indices = np.arange(len(r), dtype=np.int64)
 
     @property
+    def simulated(self) -> bool:
+        """Always True (see ``KittiDataset.simulated``)."""
+        return True
+
+    @property
     def frame_indices(self) -> NDArray[np.int64]:
         return self._indices
 

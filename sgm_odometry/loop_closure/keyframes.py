@@ -46,7 +46,8 @@ def _arrays_nbytes(obj: object) -> int:
 
 
 def downsample_scan(points: NDArray[np.floating], voxel_m: float, max_range_m: float | None = None) -> NDArray[np.float32]:
-    """Voxel-grid downsampling: the centroid of the points in each occupied voxel.
+    """Voxel-grid downsampling: one point per occupied voxel (the first one, KISS-ICP's C++ voxelisation;
+    voxels are ``floor(p / voxel_m)``).
 
     Args:
         points: (N, 3+) scan points [m] in the LiDAR frame (extra columns ignored).
@@ -54,26 +55,22 @@ def downsample_scan(points: NDArray[np.floating], voxel_m: float, max_range_m: f
         max_range_m: points farther from the sensor are dropped first (None: keep all).
 
     Returns:
-        (P, 3) float32 points [m] in the same frame, in voxel-key order (deterministic).
+        (P, 3) float32 points [m] in the same frame (deterministic for a given input order).
     """
+    from kiss_icp.pybind import kiss_icp_pybind
+
     if voxel_m <= 0:
         raise ValueError(f"voxel_m must be > 0, got {voxel_m}")
-    xyz = np.asarray(points, dtype=np.float64)
+    xyz = np.asarray(points)
     xyz = xyz.reshape(-1, xyz.shape[-1])[:, :3] if xyz.size else np.zeros((0, 3))
-    xyz = xyz[np.isfinite(xyz).all(axis=1)]
+    keep = np.isfinite(xyz).all(axis=1)
     if max_range_m is not None:
-        xyz = xyz[np.einsum("ij,ij->i", xyz, xyz) <= max_range_m**2]
+        keep &= np.einsum("ij,ij->i", xyz, xyz) <= max_range_m**2
+    xyz = np.ascontiguousarray(xyz[keep], dtype=np.float64)
     if xyz.shape[0] == 0:
         return np.zeros((0, 3), dtype=np.float32)
-    idx = np.floor(xyz / voxel_m).astype(np.int64)
-    idx -= idx.min(axis=0)
-    span = idx.max(axis=0) + 1
-    key = (idx[:, 0] * span[1] + idx[:, 1]) * span[2] + idx[:, 2]
-    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
-    out = np.empty((cnt.size, 3))
-    for d in range(3):
-        out[:, d] = np.bincount(inv, weights=xyz[:, d], minlength=cnt.size) / cnt
-    return out.astype(np.float32)
+    out = kiss_icp_pybind._voxel_down_sample(kiss_icp_pybind._Vector3dVector(xyz), float(voxel_m))
+    return np.asarray(out, dtype=np.float32).reshape(-1, 3)
 
 
 @dataclass(frozen=True)

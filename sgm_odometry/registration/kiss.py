@@ -100,7 +100,7 @@ class KissOdometry:
         self._n_frames = 0
         self._registrations: dict[int, object] = {}
         self._correct_kitti = None
-        if self.config.correct_kitti_scan:
+        if self.config.correct_kitti_scan is True:  # "auto" is decided per dataset (config.resolve_for_dataset)
             from kiss_icp.pybind import kiss_icp_pybind
 
             self._correct_kitti = lambda p: np.asarray(

@@ -32,13 +32,13 @@ def test_selector_is_relative_to_the_last_keyframe_pose() -> None:
     assert sel.is_keyframe(1, se3(106.0, (10.0, 0.0, 0.0)))
 
 
-def test_downsample_scan_keeps_one_centroid_per_voxel() -> None:
+def test_downsample_scan_keeps_one_point_per_voxel() -> None:
     rng = np.random.default_rng(0)
     pts = rng.uniform(0.0, 10.0, (20000, 4)).astype(np.float32)
     out = downsample_scan(pts, 1.0)
     assert out.dtype == np.float32 and out.shape == (1000, 3)  # all 10^3 voxels occupied
     vox = np.floor(out / 1.0).astype(int)
-    assert len({tuple(v) for v in vox}) == 1000  # each centroid stays inside its voxel, one per voxel
+    assert len({tuple(v) for v in vox}) == 1000  # each point stays inside its voxel, one per voxel
     near = downsample_scan(pts, 1.0, max_range_m=5.0)
     assert np.linalg.norm(near, axis=1).max() <= 5.0 and len(near) < 1000
     assert downsample_scan(np.zeros((0, 4)), 0.5).shape == (0, 3)
