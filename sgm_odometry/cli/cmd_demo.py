@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _ensure_simulated(root: Path, route_name: str, frames: int | None, seed: int, config: Any) -> None:
-    from sgm_odometry.io.provenance import read_simulation_marker, write_simulation_marker
+    from sgm_odometry.io.provenance import read_simulation_marker, simulation_metadata, write_simulation_marker
     from sgm_odometry.simulation import LidarSimulator, SimSettings, make_route, write_sequence
 
     seq = root / "sequences" / "00"
@@ -38,14 +38,15 @@ def _ensure_simulated(root: Path, route_name: str, frames: int | None, seed: int
     if have >= need and (root / "poses" / "00.txt").is_file():
         print(f"demo data: {seq} ({have} frames, simulated earlier)")
         if read_simulation_marker(seq) is None:  # simulated by a version that wrote no marker
-            write_simulation_marker(seq, {"route": route_name, "seed": seed, "note": "marker added by the demo"})
+            write_simulation_marker(seq, {**simulation_metadata(route_name, seed, have), "note": "marker added by the demo"})
         return
     from tqdm import tqdm
 
     print(f"demo data: simulating route {route_name!r} ({len(route)} frames, seed {seed}) into {seq}")
     sim = LidarSimulator(route, seed=seed, settings=SimSettings.from_config(getattr(config, "simulation", None)))
     with tqdm(total=len(route), unit="scan", desc="simulate", disable=None) as bar:
-        write_sequence(sim, root, "00", overwrite=True, progress=bar.update)
+        seq_dir = write_sequence(sim, root, "00", overwrite=True, progress=bar.update)
+    write_simulation_marker(seq_dir, simulation_metadata(route_name, seed, len(route)))
 
 
 def _table(ours: dict[str, Any], kiss: dict[str, Any] | None, speed: dict[str, float]) -> str:

@@ -33,6 +33,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from sgm_odometry.errors import SimulationError
+    from sgm_odometry.io.provenance import simulation_metadata, write_simulation_marker
     from sgm_odometry.simulation import LidarSimulator, SimSettings, check_output, make_route, write_sequence
 
     cfg = load_config_arg(args)
@@ -44,6 +45,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     with tqdm(total=len(route), unit="scan", desc=f"simulate {route.name} -> {args.sequence}") as bar:
         seq_dir = write_sequence(sim, args.out, args.sequence, overwrite=args.overwrite, progress=bar.update)
+    write_simulation_marker(seq_dir, simulation_metadata(route.name, args.seed, len(route)))
     dt = time.perf_counter() - t0
     print(f"wrote {len(route)} frames of route {route.name!r} (seed {args.seed}) to {seq_dir} in {dt:.1f} s "
           f"({len(route) / max(dt, 1e-9):.1f} scans/s incl. disk)")

@@ -40,6 +40,11 @@ def test_cli_simulate_and_its_errors(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert main(["simulate", "--route", "test", "--frames", "1", "--out", str(out), "--sequence", "03"]) == 0
     assert (out / "sequences" / "03" / "velodyne" / "000000.bin").is_file()
     assert (out / "poses" / "03.txt").is_file()
+    from sgm_odometry.datasets.kitti import KittiDataset
+
+    ds = KittiDataset(out, "03")
+    assert ds.simulated  # the marker that keeps KITTI's scan correction off simulated data
+    assert (ds.seq_dir / "simulation.json").read_text().count('"seed": 0') == 1
     capsys.readouterr()
     cases = [
         (["--route", "test", "--frames", "1", "--out", str(out), "--sequence", "03"], "--overwrite"),
