@@ -133,8 +133,8 @@ frontend:
   min_matches: 4
   max_coarse_fine_translation_m: 1.0
   max_coarse_fine_rotation_deg: 3.0
-  seed_agree_translation_m: 0.2
-  seed_agree_rotation_deg: 1.0
+  seed_agree_translation_m: 1.0
+  seed_agree_rotation_deg: 5.0
   min_inliers_against_prediction: 8
   seeded_icp_max_iterations: null
   prefetch_worker: false
@@ -163,6 +163,7 @@ loop_closure:
   radius_top_k: 2
   worker_process: false
   max_verifications: 5
+  cooldown_keyframes: 2
   max_accepted: 1
   max_drift_fraction: 0.1
   max_drift_base_m: 5.0

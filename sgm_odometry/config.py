@@ -200,10 +200,12 @@ class FrontendConfig(_Strict):
         3.0, gt=0.0, description="ICP result rotated more than this from the instance estimate: fall back"
     )
     seed_agree_translation_m: float = Field(
-        0.2, ge=0.0, description="instance estimate within this distance of KISS-ICP's motion-model prediction "
-        "(and within seed_agree_rotation_deg): ICP starts from the prediction instead (0: always start from the instance estimate)"
+        1.0, ge=0.0, description="instance estimate within this distance of KISS-ICP's motion-model prediction "
+        "(and within seed_agree_rotation_deg): ICP starts from the prediction instead (0: always start from the instance "
+        "estimate). The prediction is the better seed unless the motion model broke (demo route: its translation error "
+        "has median 3 mm, max 3 cm against the instance estimate's 55 mm, 1.8 m)"
     )
-    seed_agree_rotation_deg: float = Field(1.0, ge=0.0, description="rotation part of seed_agree_translation_m")
+    seed_agree_rotation_deg: float = Field(5.0, ge=0.0, description="rotation part of seed_agree_translation_m")
     min_inliers_against_prediction: int = Field(
         8, ge=3, description="an instance estimate that disagrees with KISS-ICP's prediction (beyond seed_agree_*) "
         "needs at least this many RANSAC inliers to override it; fewer: fall back to KISS-ICP"
@@ -368,6 +370,10 @@ class LoopClosureConfig(_Strict):
         False, description="keyframe storage, retrieval and verification in a worker process, off registration's path (runs of >= 50 frames; same decisions, reported when ready; for > 2 cores)"
     )
     max_verifications: int = Field(5, ge=1, le=100, description="at most this many candidates verified per query")
+    cooldown_keyframes: int = Field(
+        2, ge=0, description="after an accepted loop, the next this many keyframes are stored without loop detection "
+        "(a revisit still gets a loop every cooldown_keyframes + 1 keyframes; 0: detect at every keyframe)"
+    )
     max_accepted: int = Field(1, ge=1, le=100, description="stop verifying a query after this many accepted loops")
     max_drift_fraction: float = Field(
         0.1, ge=0.0, description="reject a verified loop implying an odometry correction above this x path length between the keyframes + max_drift_base_m (0: off)"

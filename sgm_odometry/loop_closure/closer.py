@@ -127,6 +127,8 @@ class LoopCloser:
         self.detector = LoopDetector(config, self.database, verify=CorrespondenceVerifier(config, matcher))
         self._params = DescriptorParams.from_config(config.descriptor)
         self.last_detection: LoopDetection | None = None
+        #: keyframes stored since the last accepted loop (detection pauses for ``cooldown_keyframes`` of them)
+        self.keyframes_since_loop: int | None = None
 
     def add_frame(
         self,
@@ -168,8 +170,15 @@ class LoopCloser:
         )
         if not self.config.enabled:
             return []
+        if self.keyframes_since_loop is not None:
+            self.keyframes_since_loop += 1
+            if self.keyframes_since_loop <= self.config.cooldown_keyframes:
+                self.last_detection = None
+                return []
         det = self.detector.detect(kf)
         self.last_detection = det
+        if det.accepted:
+            self.keyframes_since_loop = 0
         return [r.to_record() for r in (*det.accepted, *det.rejected)]
 
     def nbytes(self) -> int:

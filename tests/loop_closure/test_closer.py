@@ -19,9 +19,8 @@ def _scan(f: int, pts: np.ndarray) -> Scan:
     return Scan(f, np.column_stack([pts, np.zeros(len(pts), np.float32)]).astype(np.float32))
 
 
-def test_out_and_back_drive_closes_the_reverse_loop_with_the_right_transform() -> None:
+def _out_and_back(cfg: LoopClosureConfig) -> tuple[LoopCloser, dict, list, int]:
     place = make_place(31, ground_per_m2=0.6)
-    cfg = LoopClosureConfig(min_frame_gap=30, max_verifications=2, keyframe_distance_m=4.0)
     closer = LoopCloser(cfg)
     gt = {}
     decisions = []
@@ -33,6 +32,12 @@ def test_out_and_back_drive_closes_the_reverse_loop_with_the_right_transform() -
         is_kf, dec = closer.add_frame(_scan(f, pts), inst, _G, T)
         n_kf += is_kf
         decisions += dec
+    return closer, gt, decisions, n_kf
+
+
+def test_out_and_back_drive_closes_the_reverse_loop_with_the_right_transform() -> None:
+    cfg = LoopClosureConfig(min_frame_gap=30, max_verifications=2, keyframe_distance_m=4.0, cooldown_keyframes=0)
+    closer, gt, decisions, n_kf = _out_and_back(cfg)
     assert n_kf == len(closer.database) and 18 <= n_kf <= 22  # every 4 m
     accepted = [d for d in decisions if d.accepted]
     assert len(accepted) >= 5
@@ -43,6 +48,22 @@ def test_out_and_back_drive_closes_the_reverse_loop_with_the_right_transform() -
         assert np.linalg.norm(err[:3, 3]) < 0.3
     assert all(d.reason.startswith("accepted") == d.accepted for d in decisions)  # rejections carry reasons
     assert closer.nbytes() == closer.database.nbytes() > 0
+
+
+def test_cooldown_pauses_detection_after_an_accepted_loop() -> None:
+    cfg = LoopClosureConfig(min_frame_gap=30, max_verifications=2, keyframe_distance_m=4.0, cooldown_keyframes=2)
+    closer, _, decisions, _ = _out_and_back(cfg)
+    kf_of = {kf.frame_index: kf.keyframe_id for kf in closer.database}
+    queries = sorted({kf_of[d.query_frame] for d in decisions})
+    accepted = sorted(kf_of[d.query_frame] for d in decisions if d.accepted)
+    assert len(accepted) >= 2
+    for a in accepted:  # the two keyframes after an accepted loop make no decisions at all
+        assert a + 1 not in queries and a + 2 not in queries
+    closer0, _, decisions0, _ = _out_and_back(cfg.model_copy(update={"cooldown_keyframes": 0}))
+    kf0 = {kf.frame_index: kf.keyframe_id for kf in closer0.database}
+    q0 = {kf0[d.query_frame] for d in decisions0}
+    assert any(kf0[d.query_frame] + 1 in q0 for d in decisions0 if d.accepted)  # without it they would
+    assert sum(d.accepted for d in decisions) < sum(d.accepted for d in decisions0)
 
 
 class _Matcher:
