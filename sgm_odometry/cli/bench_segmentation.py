@@ -11,7 +11,13 @@
 3. Time per scan (projection + network + kNN), median wall time and thread CPU time (robust to other processes
    on a busy machine), with ``segmentation.inference_threads`` threads, and the wall time with 2 threads.
 4. The pipeline (``runner.run_sequence``) twice on the same simulated sequence, ground-truth vs predicted labels:
-   t_err, r_err, ATE, loops accepted / false.
+   t_err, r_err, ATE, loops accepted / false, revisits closed (``pipeline``: sim 08, 400 frames, no revisit), and
+   again on a stretch that revisits (``pipeline_loops``: sim 06 along the KITTI-06 trajectory, 1000 frames:
+   the route comes back to its start from frame 832 on; 06 is validation data for the segmenter and the matcher,
+   never trained on).
+
+The segmenter's intensity normalisation (``segmentation.intensity_normalisation``) starts a new running
+estimate for every sequence (mode quantile_running); the real frames of one KITTI sequence share one.
 
 mIoU is the mean over the classes present in the ground truth: ``miou_instance`` over the configured instance
 classes (``semantics.classes``), ``miou_all`` over every present train class; ``absent_classes`` lists the rest.
@@ -53,7 +59,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--real", type=Path, default=None, metavar="DIR", help="real data folder (default: ../shared/data/real)")
     p.add_argument("--pipeline-sequence", default="08", metavar="XX", help="simulated sequence of the pipeline comparison")
     p.add_argument("--pipeline-frames", type=int, default=400, metavar="N", help="frames of the pipeline comparison")
-    p.add_argument("--no-pipeline", action="store_true", help="skip the pipeline comparison (GT vs predicted labels)")
+    p.add_argument("--no-pipeline", action="store_true", help="skip the pipeline comparisons (GT vs predicted labels)")
+    p.add_argument("--loop-sequence", default="06", metavar="XX",
+                   help="simulated sequence of the pipeline comparison with a revisit (default 06: back at the start from 832)")
+    p.add_argument("--loop-frames", type=int, default=1000, metavar="N",
+                   help="frames of the comparison with a revisit (0: skip it)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directories of the pipeline comparison")
     add_config_option(p)
     add_json_option(p)
@@ -127,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     per_seq: dict[str, Any] = {}
     times: list[float] = []
     cpu_times: list[float] = []
-    parts: dict[str, list[float]] = {"project": [], "network": [], "knn": []}
+    parts: dict[str, list[float]] = {"project": [], "intensity": [], "network": [], "knn": []}
     held_scans = []
     for seq in args.sequences:
         pf = Path(poses_dir) / f"{seq}.txt"
@@ -137,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
         n = len(ds)
         frames = np.linspace(3, n - 1, max(1, args.frames_per_sequence)).round().astype(int)
         cm_s = np.zeros_like(cm)
+        seg.reset_intensity()
         for i in tqdm(frames, desc=f"held-out sim {seq}", unit="scan", disable=None):
             s = ds.scan(int(i))
             t0, c0 = time.perf_counter(), time.thread_time()
@@ -144,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
             times.append(time.perf_counter() - t0)
             cpu_times.append(time.thread_time() - c0)
             for k, v in seg.last_timing_s.items():
-                parts[k].append(v)
+                parts.setdefault(k, []).append(v)
             cm_s += c
             if len(held_scans) < 8:
                 held_scans.append(s.points)
@@ -162,10 +173,14 @@ def run(args: argparse.Namespace) -> int:
         cm_r = np.zeros_like(cm)
         frames_used = []
         per_frame = []
+        prev_seq = None
         for seq, fi, scan_rel, lab_rel in _REAL_FRAMES:
             bp, lp = real / scan_rel, real / lab_rel
             if not (bp.is_file() and lp.is_file()):
                 continue
+            if seq != prev_seq:
+                seg.reset_intensity()
+                prev_seq = seq
             pts = read_bin(bp)
             lab = read_label(lp, n_points=pts.shape[0])
             c = evaluate(pts, lab & 0xFFFF)
@@ -181,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
     # 3. speed
     out["ms_per_scan_median"] = float(np.median(times) * 1000)
     out["cpu_ms_per_scan_median"] = float(np.median(cpu_times) * 1000)  # this thread's CPU time: robust to a busy machine
-    out["ms_per_scan_parts_median"] = {k: float(np.median(v) * 1000) for k, v in parts.items()}
+    out["ms_per_scan_parts_median"] = {k: float(np.median(v) * 1000) for k, v in parts.items() if v}
+    out["intensity_normalisation"] = (seg.intensity_mode if seg.intensity_reference is not None else "none")
     old = seg.threads
     seg.threads = 2
     t2 = []
@@ -194,17 +210,21 @@ def run(args: argparse.Namespace) -> int:
     out["ms_per_scan_median_2_threads"] = float(np.median(t2) * 1000)
     print(f"\ntime per scan (median of {len(times)}): {out['ms_per_scan_median']:.1f} ms wall "
           f"({out['cpu_ms_per_scan_median']:.1f} ms CPU of this thread) with {old} thread(s) "
-          f"(projection {out['ms_per_scan_parts_median']['project']:.1f}, network {out['ms_per_scan_parts_median']['network']:.1f}, "
+          f"(projection {out['ms_per_scan_parts_median']['project']:.1f}, "
+          f"intensity {out['ms_per_scan_parts_median'].get('intensity', 0.0):.1f}, network {out['ms_per_scan_parts_median']['network']:.1f}, "
           f"kNN {out['ms_per_scan_parts_median']['knn']:.1f}); {out['ms_per_scan_median_2_threads']:.1f} ms with 2 threads")
 
     # 4. pipeline with GT vs predicted labels
     if not args.no_pipeline:
-        out["pipeline"] = _pipeline(args, cfg, seg, poses_dir, seed)
+        out["pipeline"] = _pipeline(args, cfg, seg, poses_dir, seed, args.pipeline_sequence, args.pipeline_frames, "")
+        if args.loop_frames > 0:
+            out["pipeline_loops"] = _pipeline(args, cfg, seg, poses_dir, seed, args.loop_sequence, args.loop_frames, "loops_")
     write_json(args.json, out)
     return 0
 
 
-def _pipeline(args: argparse.Namespace, cfg: Any, seg: Any, poses_dir: Path, seed: int) -> dict[str, Any]:
+def _pipeline(args: argparse.Namespace, cfg: Any, seg: Any, poses_dir: Path, seed: int, seq: str, n_frames: int,
+              tag: str) -> dict[str, Any]:
     import tempfile
 
     from tqdm import tqdm
@@ -216,17 +236,17 @@ def _pipeline(args: argparse.Namespace, cfg: Any, seg: Any, poses_dir: Path, see
     from sgm_odometry.runner import run_sequence
     from sgm_odometry.segmentation.dataset import simulation_seed
 
-    seq = args.pipeline_sequence
     pf = Path(poses_dir) / f"{seq}.txt"
     base_out = args.out or Path(tempfile.mkdtemp(prefix="bench_segmentation_"))
-    res: dict[str, Any] = {"sequence": seq, "frames": args.pipeline_frames, "world_seed": simulation_seed(seed, seq)}
+    res: dict[str, Any] = {"sequence": seq, "frames": n_frames, "world_seed": simulation_seed(seed, seq)}
     for name in ("ground_truth", "predicted"):
-        ds: Any = SyntheticDataset(poses_file=pf, frames=args.pipeline_frames, seed=simulation_seed(seed, seq),
+        ds: Any = SyntheticDataset(poses_file=pf, frames=n_frames, seed=simulation_seed(seed, seq),
                                    sequence=seq, config=cfg.simulation)
         if name == "predicted":
+            seg.reset_intensity()
             ds = PredictedLabelsDataset(ds, seg)
-        with tqdm(total=len(ds), unit="scan", desc=f"pipeline, {name} labels", disable=None) as bar:
-            s = run_sequence(ds, cfg, base_out / name, progress=lambda d, t, r: bar.update(1))
+        with tqdm(total=len(ds), unit="scan", desc=f"pipeline {seq}, {name} labels", disable=None) as bar:
+            s = run_sequence(ds, cfg, base_out / f"{tag}{name}", progress=lambda d, t, r: bar.update(1))
         loops = read_loops_csv(s.run_dir / "loops.csv")
         figs = slam_figures(ds.gt_poses_lidar(), ds.calib, s.frame_indices, s.odometry_poses_lidar,
                             s.optimised_poses_lidar, loops)
@@ -236,8 +256,9 @@ def _pipeline(args: argparse.Namespace, cfg: Any, seg: Any, poses_dir: Path, see
         res[name] = figs
     g, p = res["ground_truth"], res["predicted"]
     res["t_err_ratio"] = (p["t_err_pct"] / g["t_err_pct"]) if g.get("t_err_pct") and p.get("t_err_pct") is not None else None
-    print(f"\npipeline on simulated {seq}, {args.pipeline_frames} frames:")
-    print(f"  {'labels':<13} {'t_err %':>8} {'r_err/100m':>10} {'ATE m':>7} {'ATE odo m':>9} {'loops':>6} {'false':>6} {'fallback':>8}")
+    print(f"\npipeline on simulated {seq}, {n_frames} frames:")
+    print(f"  {'labels':<13} {'t_err %':>8} {'r_err/100m':>10} {'ATE m':>7} {'ATE odo m':>9} {'loops':>6} {'false':>6} "
+          f"{'revisits closed':>15} {'fallback':>8}")
     for name in ("ground_truth", "predicted"):
         r = res[name]
 
@@ -246,7 +267,8 @@ def _pipeline(args: argparse.Namespace, cfg: Any, seg: Any, poses_dir: Path, see
 
         print(f"  {name:<13} {f(r.get('t_err_pct'), '8.3f')} {f(r.get('r_err_deg_per_100m'), '10.3f')} "
               f"{f(r.get('ate_se3_m'), '7.3f')} {f(r.get('ate_se3_m_odometry'), '9.3f')} {r.get('loops_accepted', 0):>6} "
-              f"{r.get('loops_false', 0):>6} {r.get('fallback_frames', 0):>8}")
+              f"{r.get('loops_false', 0):>6} {str(r.get('revisits_closed', 0)) + '/' + str(r.get('revisits', 0)):>15} "
+              f"{r.get('fallback_frames', 0):>8}")
     if res["t_err_ratio"] is not None:
         print(f"  t_err predicted / GT labels: {res['t_err_ratio']:.2f} (target <= 1.2)")
     return res

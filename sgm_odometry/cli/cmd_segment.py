@@ -104,7 +104,8 @@ def run_train_segmenter(args: argparse.Namespace, cfg: Any, poses_dir: Path | No
     res, data = train_from_config(cfg, source, args.out, resume=args.resume, epochs=args.epochs, seed=args.seed,
                                   max_minutes=args.max_minutes, cache_root=args.cache,
                                   train_sequences=args.train_sequences, val_sequences=args.val_sequences,
-                                  max_frames=args.max_frames, on_epoch=report)
+                                  max_frames=args.max_frames, on_epoch=report,
+                                  init_weights=getattr(args, "init_weights", None))
     print(f"range images: {data['train_frames']} training frames ({','.join(data['train_sequences'])}), "
           f"{data['val_frames']} validation frames ({','.join(data['val_sequences'])})")
     if args.export is not None and res.weights_path is not None:

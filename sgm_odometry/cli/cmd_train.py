@@ -46,6 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pairs-per-epoch", type=int, metavar="N", help="training pairs per epoch")
     p.add_argument("--val-pairs", type=int, metavar="N", help="validation pairs")
     p.add_argument("--export", type=Path, metavar="PATH", help="also copy the best weights to PATH")
+    p.add_argument("--init-weights", type=Path, metavar="PT",
+                   help="segmenter: fine-tune from this weights file (network, input normalisation, intensity reference)")
     add_config_option(p)
     add_json_option(p)
 

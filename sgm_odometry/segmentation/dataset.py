@@ -9,6 +9,16 @@ Augmentation works on the cached images (cheap, no re-projection): a random yaw 
 x, y channels rotated by the same angle (exact up to the column quantisation), the y-flip mirrors the columns
 and negates y, and point dropout blanks random pixels (the points behind them are not revealed, unlike a real
 re-projection). Crops are random column windows of the rolled image.
+
+Sim-to-real augmentations (all off by default): ``range_noise_m`` moves each point along its ray by Gaussian
+noise (sigma uniform in [0, max] per crop), ``ring_dropout`` blanks a fraction uniform in [0, max] of the
+rows (whole laser rings, as dead or weak beams do), ``height_jitter_m`` shifts z by a uniform offset (sensor
+height), ``pitch_jitter_deg`` / ``roll_jitter_deg`` rotate x, y, z about the y / x axis by a uniform angle
+(mounting tilt); the geometric jitters change the coordinate channels only, not which pixel a point sits in
+(below a degree that is about two rows). ``intensity_dropout`` replaces a crop's intensities by their median
+with that probability (the network must also work without them). With ``intensity_reference`` the image's intensities are
+histogram-matched first (:mod:`~sgm_odometry.segmentation.intensity`), exactly as at inference, and the
+intensity scale / noise act on top of the matched values.
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ from numpy.typing import NDArray
 from sgm_odometry.datasets.synthetic import simulation_seed
 from sgm_odometry.errors import DataError
 from sgm_odometry.labelmap import semantic_kitti
+from sgm_odometry.segmentation.intensity import normalise_image_intensity
 from sgm_odometry.segmentation.projection import ProjectionParams, project, project_labels
 from sgm_odometry.types import Scan
 
@@ -140,13 +151,48 @@ class AugmentSettings:
     crop_width: int = 512
     intensity_scale: float = 0.0
     intensity_noise: float = 0.0
+    range_noise_m: float = 0.0
+    ring_dropout: float = 0.0
+    height_jitter_m: float = 0.0
+    pitch_jitter_deg: float = 0.0
+    roll_jitter_deg: float = 0.0
+    intensity_dropout: float = 0.0
+
+
+def _geometric_jitter(img: NDArray[np.float32], rng: np.random.Generator, aug: AugmentSettings) -> None:
+    """In place: range noise along the rays, pitch / roll rotation and height offset of the x, y, z channels."""
+    valid = img[0] > 0
+    xyz = img[1:4]
+    if aug.pitch_jitter_deg > 0 or aug.roll_jitter_deg > 0:
+        p = np.deg2rad(rng.uniform(-aug.pitch_jitter_deg, aug.pitch_jitter_deg))
+        r = np.deg2rad(rng.uniform(-aug.roll_jitter_deg, aug.roll_jitter_deg))
+        cp, sp, cr, sr = np.cos(p), np.sin(p), np.cos(r), np.sin(r)
+        rot = (np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])
+               @ np.array([[1.0, 0.0, 0.0], [0.0, cr, -sr], [0.0, sr, cr]])).astype(np.float32)
+        xyz[:] = np.einsum("ij,jhw->ihw", rot, xyz)
+    if aug.height_jitter_m > 0:
+        xyz[2] += np.float32(rng.uniform(-aug.height_jitter_m, aug.height_jitter_m))
+    if aug.range_noise_m > 0:
+        sigma = rng.uniform(0.0, aug.range_noise_m)
+        r0 = np.maximum(img[0], np.float32(1e-3))
+        r1 = np.maximum(r0 + rng.normal(0.0, sigma, r0.shape).astype(np.float32), np.float32(0.05))
+        xyz *= r1 / r0
+    img[0] = np.sqrt((xyz * xyz).sum(axis=0))
+    img[:, ~valid] = 0.0
 
 
 def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.random.Generator,
-            aug: AugmentSettings) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
-    """One augmented crop: image (5, H, W) -> (5, H, crop_width) float32, label (H, W) -> (H, crop_width) int64."""
+            aug: AugmentSettings, intensity_reference: NDArray[np.floating] | None = None,
+            intensity_source: NDArray[np.floating] | None = None) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+    """One augmented crop: image (5, H, W) -> (5, H, crop_width) float32, label (H, W) -> (H, crop_width) int64.
+
+    ``intensity_reference`` (Q,): histogram-match the full image's intensities onto it first (mode quantile;
+    with ``intensity_source``, the sequence's quantile function, mode quantile_running).
+    """
     img = np.asarray(image, dtype=np.float32).copy()
     lab = np.asarray(label, dtype=np.int64).copy()
+    if intensity_reference is not None:
+        img = normalise_image_intensity(img, intensity_reference, source=intensity_source)
     w = img.shape[-1]
     if aug.flip_y_prob > 0 and rng.random() < aug.flip_y_prob:
         # y -> -y mirrors the azimuth: column c -> W - 1 - c (about the forward column)
@@ -170,6 +216,17 @@ def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.ran
         if aug.intensity_noise > 0:
             inten = inten + rng.normal(0.0, rng.uniform(0.0, aug.intensity_noise), inten.shape).astype(np.float32)
         img[4] = np.where(valid, np.clip(inten, 0.0, 1.0), 0.0)
+    if aug.intensity_dropout > 0 and rng.random() < aug.intensity_dropout:
+        valid = img[0] > 0
+        if valid.any():
+            img[4][valid] = np.median(img[4][valid])
+    if (aug.range_noise_m > 0 or aug.height_jitter_m > 0 or aug.pitch_jitter_deg > 0
+            or aug.roll_jitter_deg > 0):
+        _geometric_jitter(img, rng, aug)
+    if aug.ring_dropout > 0:
+        rows = rng.random(img.shape[1]) < rng.uniform(0.0, aug.ring_dropout)
+        img[:, rows] = 0.0
+        lab[rows] = 0
     if aug.max_dropout > 0:
         p = rng.uniform(0.0, aug.max_dropout)
         drop = rng.random(lab.shape) < p

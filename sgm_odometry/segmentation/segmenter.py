@@ -3,7 +3,10 @@
 Weights file (``.pt``, written by :func:`save_weights`): ``torch.save`` of ``{"metadata": {...}, "state_dict":
 ...}`` with metadata keys ``format`` (``sgm-odometry/segmenter-weights``), ``version``, ``spec`` (the
 :class:`SegNetSpec`), ``projection`` (:class:`ProjectionParams`), ``channel_mean`` / ``channel_std`` (5 values
-each, the input normalisation), ``torch_version`` and ``extra`` (free form: data, seed, epochs, metrics).
+each, the input normalisation), ``intensity_normalisation`` (``{"mode": "quantile" | "quantile_running",
+"reference": [101 floats], "bins": 1024}``: the mode the network was trained with and the training data's
+intensity quantiles, see :mod:`~sgm_odometry.segmentation.intensity`; absent in older files, which means ``none``), ``torch_version`` and
+``extra`` (free form: data, seed, epochs, metrics).
 Loaded with ``torch.load(weights_only=True)``.
 
 Labels come out as raw SemanticKITTI ids (``learning_map_inv`` of the predicted train class, e.g. 10 for
@@ -25,6 +28,7 @@ from numpy.typing import NDArray
 
 from sgm_odometry.errors import ModelError
 from sgm_odometry.labelmap import semantic_kitti
+from sgm_odometry.segmentation.intensity import DEFAULT_BINS, MODES, RunningIntensityMatcher, match_intensities
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec, fuse_batchnorm
 from sgm_odometry.segmentation.postprocess import KnnParams, knn_labels
 from sgm_odometry.segmentation.projection import ProjectionParams, RangeImage, project
@@ -70,14 +74,23 @@ def _torch_threads(n: int):  # type: ignore[no-untyped-def]
 
 
 def save_weights(path: Path | str, model: RangeSegNet, projection: ProjectionParams, channel_mean: NDArray[np.floating],
-                 channel_std: NDArray[np.floating], extra: dict[str, Any] | None = None) -> Path:
-    """Write a weights file loadable by :func:`load_weights`."""
+                 channel_std: NDArray[np.floating], extra: dict[str, Any] | None = None,
+                 intensity_reference: NDArray[np.floating] | None = None, intensity_bins: int = DEFAULT_BINS,
+                 intensity_mode: str = "quantile") -> Path:
+    """Write a weights file loadable by :func:`load_weights`.
+
+    ``intensity_reference`` (Q,) quantiles: the network was trained on intensities histogram-matched onto them
+    (``intensity_mode`` quantile or quantile_running); None: raw intensities (mode ``none``).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = {
         "format": WEIGHTS_FORMAT, "version": WEIGHTS_VERSION, "spec": model.spec.to_dict(),
         "projection": asdict(projection), "channel_mean": [float(v) for v in channel_mean],
         "channel_std": [float(v) for v in channel_std], "torch_version": str(torch.__version__), "extra": extra or {},
+        "intensity_normalisation": ({"mode": "none"} if intensity_reference is None else
+                                    {"mode": intensity_mode, "reference": [float(v) for v in intensity_reference],
+                                     "bins": int(intensity_bins)}),
     }
     state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     torch.save({"metadata": meta, "state_dict": state}, path)
@@ -108,6 +121,25 @@ def load_weights(path: Path | str) -> tuple[RangeSegNet, dict[str, Any]]:
     return model, meta
 
 
+def weights_intensity_mode(meta: dict[str, Any]) -> str:
+    """The intensity normalisation a weights file was trained with (``none`` for files without the key)."""
+    return str((meta.get("intensity_normalisation") or {"mode": "none"}).get("mode", "none"))
+
+
+def weights_intensity_reference(meta: dict[str, Any], path: Path | str = "weights") -> tuple[NDArray[np.float32] | None, int]:
+    """(reference quantiles or None, histogram bins) of a weights file's metadata; a missing key means mode none."""
+    norm = meta.get("intensity_normalisation") or {"mode": "none"}
+    mode = norm.get("mode", "none")
+    if mode not in MODES:
+        raise ModelError(f"{path}: unknown intensity_normalisation mode {mode!r} ({' | '.join(MODES)}); retrain")
+    if mode == "none":
+        return None, DEFAULT_BINS
+    ref = np.asarray(norm.get("reference", []), dtype=np.float32)
+    if ref.ndim != 1 or ref.size < 2 or not np.all(np.diff(ref) >= 0):
+        raise ModelError(f"{path}: intensity_normalisation.reference must be >= 2 non-decreasing quantiles; retrain")
+    return ref, int(norm.get("bins", DEFAULT_BINS))
+
+
 class Segmenter:
     """Range-image segmentation of one scan at a time.
 
@@ -117,16 +149,31 @@ class Segmenter:
         channel_mean, channel_std: (5,) input normalisation.
         knn: back-projection clean-up settings.
         threads: torch threads during inference (0: leave torch's setting).
+        intensity_reference: (Q,) reference quantiles: each scan's intensity channel is histogram-matched onto
+            them before the network; None: raw intensities.
+        intensity_bins: histogram bins of that matching.
+        intensity_mode: ``quantile`` (each scan's own distribution is matched) or ``quantile_running`` (a running
+            estimate over the scans segmented so far; :meth:`reset_intensity` starts a new estimate).
     """
 
     def __init__(self, model: RangeSegNet, projection: ProjectionParams, channel_mean: NDArray[np.floating],
-                 channel_std: NDArray[np.floating], knn: KnnParams | None = None, threads: int = 1) -> None:
+                 channel_std: NDArray[np.floating], knn: KnnParams | None = None, threads: int = 1,
+                 intensity_reference: NDArray[np.floating] | None = None, intensity_bins: int = DEFAULT_BINS,
+                 intensity_mode: str = "quantile") -> None:
         self.model = fuse_batchnorm(model).to(memory_format=torch.channels_last)
         self.projection = projection
         self.mean = np.asarray(channel_mean, dtype=np.float32)
         self.std = np.asarray(channel_std, dtype=np.float32)
         self.knn = knn or KnnParams()
         self.threads = int(threads)
+        self.intensity_reference = (None if intensity_reference is None
+                                    else np.asarray(intensity_reference, dtype=np.float32))
+        self.intensity_bins = int(intensity_bins)
+        if intensity_mode not in ("quantile", "quantile_running"):
+            raise ValueError(f"intensity_mode {intensity_mode!r}: quantile or quantile_running")
+        self.intensity_mode = intensity_mode
+        self._running = (RunningIntensityMatcher(self.intensity_reference, bins=self.intensity_bins)
+                         if self.intensity_reference is not None and intensity_mode == "quantile_running" else None)
         self._raw_lut = train_to_raw_lut()
         self.metadata: dict[str, Any] = {}
         #: seconds of the last call per step: project, network, knn
@@ -147,6 +194,12 @@ class Segmenter:
         t0 = time.perf_counter()
         rimg = project(pts, self.projection)
         t1 = time.perf_counter()
+        if self._running is not None:
+            rimg.image[4][rimg.mask] = self._running(rimg.image[4][rimg.mask])
+        elif self.intensity_reference is not None:
+            rimg.image[4][rimg.mask] = match_intensities(rimg.image[4][rimg.mask], self.intensity_reference,
+                                                         self.intensity_bins)
+        t1b = time.perf_counter()
         logits = self.pixel_logits(rimg)
         logits[0] = -np.inf  # never predict 'unlabelled'
         lab_img = logits.argmax(axis=0)
@@ -155,8 +208,13 @@ class Segmenter:
             out = knn_labels(rimg.image[0], lab_img, rimg.rows, rimg.cols, rimg.ranges_m, logits.shape[0], self.knn,
                              pixel_point=rimg.pixel_point)
         t3 = time.perf_counter()
-        self.last_timing_s = {"project": t1 - t0, "network": t2 - t1, "knn": t3 - t2}
+        self.last_timing_s = {"project": t1 - t0, "intensity": t1b - t1, "network": t2 - t1b, "knn": t3 - t2}
         return out
+
+    def reset_intensity(self) -> None:
+        """Start a new running intensity estimate (mode quantile_running; call it between recordings)."""
+        if self._running is not None:
+            self._running.reset()
 
     def predict(self, points: NDArray[np.floating]) -> NDArray[np.uint32]:
         """(N,) uint32 SemanticKITTI labels (raw semantic id in the low 16 bits, instance 0) of (N, 4) points."""
@@ -177,11 +235,24 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
     seg = getattr(config, "segmentation", None)
     knn = KnnParams()
     threads = 1
+    mode = "quantile"
     if seg is not None:
         knn = KnnParams(window=seg.knn_window, k=seg.knn_k, cutoff_m=seg.knn_cutoff_m, all_points=seg.knn_all_points)
         threads = seg.inference_threads
+        mode = getattr(seg, "intensity_normalisation", "quantile")
+    ref, bins = weights_intensity_reference(meta, path)
+    trained = weights_intensity_mode(meta)
+    if mode == "none" and ref is not None:
+        log.warning("%s was trained on histogram-matched intensities; segmentation.intensity_normalisation: none "
+                    "feeds it raw ones", path)
+        ref = None
+    elif mode != "none" and ref is None:
+        log.info("%s has no intensity reference quantiles (older weights): raw intensities", path)
+    elif mode != trained:
+        log.warning("%s was trained with intensity normalisation %s, running it with %s", path, trained, mode)
     s = Segmenter(model, ProjectionParams(**meta["projection"]), meta["channel_mean"], meta["channel_std"], knn=knn,
-                  threads=threads)
+                  threads=threads, intensity_reference=ref, intensity_bins=bins,
+                  intensity_mode=mode if mode != "none" else "quantile")
     s.metadata = meta
     log.info("segmenter weights %s (%s)", path, meta.get("extra", {}).get("summary", ""))
     return s

@@ -9,6 +9,14 @@ epoch progress and the time-budget progress, so a budget-limited run still annea
 Writes into ``out_dir``: ``checkpoint.pt`` (every epoch; resume continues from it), ``segmenter.pt`` (best
 epoch by validation mIoU over the instance classes, loadable by :func:`~sgm_odometry.segmentation.segmenter.load_weights`),
 ``history.json`` and ``curves.png``.
+
+Intensity normalisation (``intensity_normalisation`` quantile or quantile_running): 101 reference quantiles of
+the intensity of the valid pixels of up to 64 random training frames are computed once (or taken from
+``init_weights``), every training crop and validation image is histogram-matched onto them before augmentation
+(:mod:`~sgm_odometry.segmentation.intensity`; quantile_running: through the mean quantile function of up to 32
+evenly spread frames of its sequence, as inference does through its running estimate), and the reference and
+mode are stored in the weights file so inference does the same.
+``init_weights`` fine-tunes from a weights file (its network, input normalisation and reference; fresh optimiser).
 """
 
 from __future__ import annotations
@@ -30,9 +38,10 @@ from numpy.typing import NDArray
 from sgm_odometry.errors import ModelError
 from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.segmentation.dataset import N_TRAIN_CLASSES, AugmentSettings, CachedSequence, augment, pixel_counts
+from sgm_odometry.segmentation.intensity import MODES, normalise_image_intensity, reference_quantiles, sequence_quantiles
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec
 from sgm_odometry.segmentation.projection import ProjectionParams
-from sgm_odometry.segmentation.segmenter import network_input, save_weights
+from sgm_odometry.segmentation.segmenter import load_weights, network_input, save_weights, weights_intensity_reference
 
 log = logging.getLogger(__name__)
 
@@ -86,13 +95,25 @@ def class_weights(counts: NDArray[np.integer]) -> NDArray[np.float32]:
     return w.astype(np.float32)
 
 
-def channel_stats(seqs: Sequence[CachedSequence], rng: np.random.Generator, n_frames: int = 64) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """(mean, std) (5,) of the projected channels over valid pixels of up to ``n_frames`` random frames."""
+def _sample_images(seqs: Sequence[CachedSequence], rng: np.random.Generator, n_frames: int) -> NDArray[np.float32]:
     imgs = []
     for s in seqs:
         idx = rng.choice(len(s), size=min(len(s), max(1, n_frames // len(seqs))), replace=False)
         imgs.append(np.asarray(s.images[np.sort(idx)], dtype=np.float32))
-    a = np.concatenate(imgs)
+    return np.concatenate(imgs)
+
+
+def intensity_reference(seqs: Sequence[CachedSequence], rng: np.random.Generator, n_frames: int = 64) -> NDArray[np.float32]:
+    """(101,) reference quantiles of the intensity over valid pixels of up to ``n_frames`` random frames."""
+    a = _sample_images(seqs, rng, n_frames)
+    return reference_quantiles(a[:, 4][a[:, 0] > 0])
+
+
+def channel_stats(seqs: Sequence[CachedSequence], rng: np.random.Generator, n_frames: int = 64,
+                  intensity_ref: NDArray[np.floating] | None = None) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """(mean, std) (5,) of the projected channels (intensities matched onto ``intensity_ref`` if given) over
+    valid pixels of up to ``n_frames`` random frames."""
+    a = normalise_image_intensity(_sample_images(seqs, rng, n_frames), intensity_ref)
     valid = a[:, 0] > 0
     vals = a.transpose(1, 0, 2, 3)[:, valid]
     std = vals.std(axis=1)
@@ -157,15 +178,19 @@ def _forward_batch(model: RangeSegNet, imgs: NDArray[np.float32], mean: NDArray[
 
 
 def validate(model: RangeSegNet, seqs: Sequence[CachedSequence], mean: NDArray[np.float32], std: NDArray[np.float32],
-             weights: torch.Tensor, instance_ids: Sequence[int], batch_size: int = 4) -> dict[str, Any]:
+             weights: torch.Tensor, instance_ids: Sequence[int], batch_size: int = 4,
+             intensity_ref: NDArray[np.floating] | None = None,
+             intensity_sources: Sequence[NDArray[np.floating] | None] | None = None) -> dict[str, Any]:
     """Pixel-level validation on full range images: loss, per-class IoU, mIoU (instance classes / all present)."""
     model.eval()
     cm = np.zeros((N_TRAIN_CLASSES, N_TRAIN_CLASSES), dtype=np.int64)
     loss_sum, n = 0.0, 0
     with torch.inference_mode():
-        for s in seqs:
+        for j, s in enumerate(seqs):
+            src = intensity_sources[j] if intensity_sources is not None else None
             for i in range(0, len(s), batch_size):
-                imgs = np.asarray(s.images[i:i + batch_size], dtype=np.float32)
+                imgs = normalise_image_intensity(np.asarray(s.images[i:i + batch_size], dtype=np.float32), intensity_ref,
+                                                 source=src)
                 labs = torch.from_numpy(np.asarray(s.labels[i:i + batch_size], dtype=np.int64))
                 logits = _forward_batch(model, imgs, mean, std)
                 loss_sum += float(F.cross_entropy(logits, labs, weight=weights, ignore_index=0)) * imgs.shape[0]
@@ -225,9 +250,12 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
                     projection: ProjectionParams, instance_classes: Sequence[str], spec: SegNetSpec | None = None,
                     settings: TrainSettings | None = None, resume: bool = False,
                     extra_metadata: dict[str, Any] | None = None,
-                    on_epoch: Callable[[dict[str, Any]], None] | None = None) -> TrainResult:
+                    on_epoch: Callable[[dict[str, Any]], None] | None = None,
+                    intensity_normalisation: str = "none", init_weights: Path | str | None = None) -> TrainResult:
     """Train (or resume) a segmenter; see the module docstring for the files written."""
     st = settings or TrainSettings()
+    if intensity_normalisation not in MODES:
+        raise ModelError(f"intensity_normalisation {intensity_normalisation!r}: use one of {', '.join(MODES)}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
@@ -256,14 +284,37 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
         rng.bit_generator.state = json.loads(ck["rng"])
         torch.set_rng_state(ck["torch_rng"])
         history, best, best_epoch = ck["history"], ck["best"], ck["best_epoch"]
+        iref = None if ck.get("intensity_reference") is None else np.asarray(ck["intensity_reference"], np.float32)
+        intensity_normalisation = ck.get("intensity_mode", "none" if iref is None else "quantile")
         epoch0, step, elapsed0 = ck["epoch"], ck["step"], ck["elapsed_s"]
         log.info("resumed from %s at epoch %d", ckpt_path, epoch0)
+    elif init_weights is not None:
+        model, meta = load_weights(init_weights)
+        spec = model.spec
+        mean, std = np.asarray(meta["channel_mean"], np.float32), np.asarray(meta["channel_std"], np.float32)
+        iref, _bins = weights_intensity_reference(meta, init_weights)
+        if intensity_normalisation != "none" and iref is None:
+            iref = intensity_reference(train, rng)
+        elif intensity_normalisation == "none":
+            iref = None
+        model.train()
+        opt = torch.optim.AdamW(model.parameters(), lr=st.lr, weight_decay=st.weight_decay)
+        log.info("fine-tuning from %s", init_weights)
     else:
         spec = spec or SegNetSpec()
-        mean, std = channel_stats(train, rng)
+        iref = intensity_reference(train, rng) if intensity_normalisation != "none" else None
+        mean, std = channel_stats(train, rng, intensity_ref=iref)
         model = RangeSegNet(spec)
         opt = torch.optim.AdamW(model.parameters(), lr=st.lr, weight_decay=st.weight_decay)
     model = model.to(memory_format=torch.channels_last)
+
+    def _sources(seqs: Sequence[CachedSequence]) -> list[NDArray[np.float32] | None]:
+        if iref is None or intensity_normalisation != "quantile_running":
+            return [None] * len(seqs)
+        return [sequence_quantiles(np.asarray(s.images[np.unique(np.linspace(0, len(s) - 1, min(len(s), 32)).round()
+                                                                  .astype(np.int64))]), iref.size) for s in seqs]
+
+    src_train, src_val = _sources(train), _sources(val)
     sizes = np.array([len(s) for s in train])
     if sizes.sum() == 0:
         raise ModelError("no training frames")
@@ -287,9 +338,10 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
                 g["lr"] = st.lr * _lr_factor(step, progress, st.warmup_steps)
             imgs, labs = [], []
             for _b in range(st.batch_size):
-                s = train[int(rng.choice(len(train), p=seq_p))]
+                si = int(rng.choice(len(train), p=seq_p))
+                s = train[si]
                 i = int(rng.integers(len(s)))
-                im, lb = augment(s.images[i], s.labels[i], rng, st.augment)
+                im, lb = augment(s.images[i], s.labels[i], rng, st.augment, iref, src_train[si])
                 imgs.append(im)
                 labs.append(lb)
             x = np.stack(imgs)
@@ -314,7 +366,7 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
         t_v = time.perf_counter()
         rec: dict[str, Any] = {"epoch": epoch, "steps": step, "train_loss": float(np.mean(losses)),
                                "lr": opt.param_groups[0]["lr"], "train_s": t_train}
-        rec.update(validate(model, val, mean, std, weights, instance_ids))
+        rec.update(validate(model, val, mean, std, weights, instance_ids, intensity_ref=iref, intensity_sources=src_val))
         rec["val_s"] = time.perf_counter() - t_v
         rec["elapsed_s"] = elapsed0 + time.perf_counter() - t_start
         history.append(rec)
@@ -326,12 +378,17 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
                           "train_settings": {k: v for k, v in asdict(st).items() if k != "augment"},
                           "augment": asdict(st.augment), "class_weights": weights_np.tolist(),
                           "train_pixel_counts": counts.tolist(),
+                          "intensity_normalisation": "none" if iref is None else intensity_normalisation,
+                          "init_weights": None if init_weights is None else str(init_weights),
                           "summary": f"epoch {epoch}, val mIoU(instance) {score:.3f}"})
-            weights_path = save_weights(out / "segmenter.pt", model, projection, mean, std, extra)
+            weights_path = save_weights(out / "segmenter.pt", model, projection, mean, std, extra, intensity_reference=iref,
+                                        intensity_mode=intensity_normalisation if iref is not None else "quantile")
         torch.save({"spec": spec.to_dict(), "mean": mean.tolist(), "std": std.tolist(), "model": model.state_dict(),
                     "opt": opt.state_dict(), "rng": _np_state(rng), "torch_rng": torch.get_rng_state(),
                     "history": history, "best": best, "best_epoch": best_epoch, "epoch": epoch, "step": step,
-                    "elapsed_s": rec["elapsed_s"]}, ckpt_path)
+                    "elapsed_s": rec["elapsed_s"], "intensity_reference": None if iref is None else iref.tolist(),
+                    "intensity_mode": intensity_normalisation},
+                   ckpt_path)
         (out / "history.json").write_text(json.dumps(history, indent=1))
         curves = plot_curves(history, out / "curves.png")
         if on_epoch is not None:
@@ -353,7 +410,8 @@ def train_from_config(config: Any, source: Any, out_dir: Path | str, *, resume: 
                       seed: int | None = None, max_minutes: float | None = None, cache_root: Path | None = None,
                       train_sequences: Sequence[str] | None = None, val_sequences: Sequence[str] | None = None,
                       max_frames: int | None = None, on_epoch: Callable[[dict[str, Any]], None] | None = None,
-                      progress: Callable[[int], None] | None = None) -> tuple[TrainResult, dict[str, Any]]:
+                      progress: Callable[[int], None] | None = None,
+                      init_weights: Path | str | None = None) -> tuple[TrainResult, dict[str, Any]]:
     """Cache the range images named by ``config.segmentation.training`` (overridable) and train.
 
     Returns (result, data description). ``source`` is a :class:`~sgm_odometry.segmentation.dataset.DataSource`.
@@ -386,7 +444,11 @@ def train_from_config(config: Any, source: Any, out_dir: Path | str, *, resume: 
                        max_minutes=tc.max_minutes if max_minutes is None else float(max_minutes),
                        augment=AugmentSettings(flip_y_prob=tc.flip_y_prob, max_dropout=tc.max_dropout,
                                                crop_width=tc.crop_width, intensity_scale=tc.intensity_scale,
-                                               intensity_noise=tc.intensity_noise))
+                                               intensity_noise=tc.intensity_noise, range_noise_m=tc.range_noise_m,
+                                               ring_dropout=tc.ring_dropout, height_jitter_m=tc.height_jitter_m,
+                                               pitch_jitter_deg=tc.pitch_jitter_deg, roll_jitter_deg=tc.roll_jitter_deg,
+                                               intensity_dropout=tc.intensity_dropout))
     res = train_segmenter(train, val, out_dir, proj, list(config.semantics.classes), spec, st, resume=resume,
-                          extra_metadata={"data": data}, on_epoch=on_epoch)
+                          extra_metadata={"data": data}, on_epoch=on_epoch,
+                          intensity_normalisation=config.segmentation.intensity_normalisation, init_weights=init_weights)
     return res, data
