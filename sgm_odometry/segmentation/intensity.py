@@ -89,8 +89,21 @@ def normalise_image_intensity(image: NDArray[np.floating], reference: NDArray[np
         valid = flat[k, 0] > 0
         if valid.any():
             flat[k, 4][valid] = (match_intensities(flat[k, 4][valid], reference, bins) if source is None
-                                 else map_through_quantiles(flat[k, 4][valid], source, reference))
+                                 else _map_binned(flat[k, 4][valid], source, reference, bins))
     return img
+
+
+def _histogram(v: NDArray[np.float32], bins: int) -> tuple[NDArray[np.int32], NDArray[np.float64], float, float]:
+    """(bin of each value, (bins+1,) CDF at the bin edges, lo, hi) of non-constant values over [min, max]."""
+    lo, hi = float(v.min()), float(v.max())
+    b = np.minimum(((v - np.float32(lo)) * np.float32(bins / (hi - lo))).astype(np.int32), bins - 1)
+    cdf = np.concatenate([[0.0], np.cumsum(np.bincount(b, minlength=bins)) / v.size])
+    return b, cdf, lo, hi
+
+
+def _quantiles_from_cdf(cdf: NDArray[np.float64], lo: float, hi: float, n: int) -> NDArray[np.float32]:
+    # the inverse CDF: on a plateau of cdf (empty bins) np.interp takes the first edge, which is fine here
+    return np.interp(np.linspace(0.0, 1.0, n), cdf, np.linspace(lo, hi, cdf.size)).astype(np.float32)
 
 
 def scan_quantiles(values: NDArray[np.floating], n: int, bins: int = DEFAULT_BINS) -> NDArray[np.float32]:
@@ -98,14 +111,10 @@ def scan_quantiles(values: NDArray[np.floating], n: int, bins: int = DEFAULT_BIN
     v = np.asarray(values, dtype=np.float32).ravel()
     if v.size == 0:
         raise ValueError("scan_quantiles needs at least one intensity value")
-    lo, hi = float(v.min()), float(v.max())
-    if not hi > lo:
-        return np.full(n, lo, dtype=np.float32)
-    b = np.minimum(((v - np.float32(lo)) * np.float32(bins / (hi - lo))).astype(np.int32), bins - 1)
-    cdf = np.concatenate([[0.0], np.cumsum(np.bincount(b, minlength=bins)) / v.size])
-    edges = np.linspace(lo, hi, bins + 1)
-    # the inverse CDF: on a plateau of cdf (empty bins) np.interp takes the first edge, which is fine here
-    return np.interp(np.linspace(0.0, 1.0, n), cdf, edges).astype(np.float32)
+    if not float(v.max()) > float(v.min()):
+        return np.full(n, float(v.min()), dtype=np.float32)
+    _, cdf, lo, hi = _histogram(v, bins)
+    return _quantiles_from_cdf(cdf, lo, hi, n)
 
 
 def map_through_quantiles(values: NDArray[np.floating], source: NDArray[np.floating],
@@ -122,6 +131,17 @@ def map_through_quantiles(values: NDArray[np.floating], source: NDArray[np.float
     lo = np.interp(v, src, lv)  # first level of a run of equal quantiles
     hi = np.interp(-v, -src[::-1], lv[::-1])  # last level of it
     return np.interp(np.float32(0.5) * (lo + hi), np.linspace(0.0, 1.0, ref.size, dtype=np.float32), ref).astype(np.float32)
+
+
+def _map_binned(v: NDArray[np.float32], source: NDArray[np.floating], reference: NDArray[np.floating],
+                bins: int) -> NDArray[np.float32]:
+    """:func:`map_through_quantiles` evaluated at the centres of ``bins`` bins over [min, max] of ``v`` (cheaper)."""
+    lo, hi = float(v.min()), float(v.max())
+    if not hi > lo:
+        return map_through_quantiles(v, source, reference)
+    b = np.minimum(((v - np.float32(lo)) * np.float32(bins / (hi - lo))).astype(np.int32), bins - 1)
+    centres = (lo + (np.arange(bins) + 0.5) * ((hi - lo) / bins)).astype(np.float32)
+    return map_through_quantiles(centres, source, reference)[b]
 
 
 class RunningIntensityMatcher:
@@ -146,17 +166,25 @@ class RunningIntensityMatcher:
         self.quantiles = None
 
     def __call__(self, values: NDArray[np.floating]) -> NDArray[np.float32]:
-        """(N,) intensities of the next scan, matched; updates the estimate with this scan first."""
+        """(N,) intensities of the next scan, matched; updates the estimate with this scan first.
+
+        Values are mapped per histogram bin (the bin's centre; ``bins`` bins over the scan's [min, max]).
+        """
         v = np.asarray(values, dtype=np.float32).ravel()
         if v.size == 0:
             return v.copy()
-        q = scan_quantiles(v, self.reference.size, self.bins)
+        const = not float(v.max()) > float(v.min())
+        if const:
+            q = np.full(self.reference.size, float(v[0]), dtype=np.float32)
+        else:
+            _, cdf, lo, hi = _histogram(v, self.bins)
+            q = _quantiles_from_cdf(cdf, lo, hi, self.reference.size)
         self.scans_seen += 1
         if self.quantiles is None:
             self.quantiles = q
         else:
             self.quantiles = self.quantiles + (q - self.quantiles) / np.float32(min(self.scans_seen, self.window))
-        return map_through_quantiles(v, self.quantiles, self.reference)
+        return _map_binned(v, self.quantiles, self.reference, self.bins)
 
 
 def sequence_quantiles(images: NDArray[np.floating], n: int, bins: int = DEFAULT_BINS) -> NDArray[np.float32]:
