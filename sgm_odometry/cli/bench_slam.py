@@ -1,7 +1,8 @@
 """``sgm-odometry bench slam --data ROOT --sequence XX [--frames N] [--json PATH]``.
 
 Runs, on the same data in the same process run: the full pipeline (odometry + loop closure + pose graph),
-the KISS-ICP baseline in process (same settings, per-frame times without IO), and the external
+the KISS-ICP baseline in process (same settings, per-frame times without IO; by default stepped right after
+each of our frames, so both are timed under the same machine load; ``--sequential`` runs it afterwards), and the external
 ``kiss_icp_pipeline --dataloader kitti`` (the reference tool, timed by wall clock). Prints accuracy against
 GT and speed ratios; ``--json`` writes them with unit-suffixed keys.
 """
@@ -26,6 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=int, default=None, metavar="N", help="first N frames only")
     p.add_argument("--out", type=Path, default=None, metavar="RUN_DIR", help="run directory of our pipeline")
     p.add_argument("--no-external", action="store_true", help="skip the external kiss_icp_pipeline run")
+    p.add_argument("--sequential", action="store_true",
+                   help="run the in-process KISS-ICP after our pipeline instead of frame by frame beside it "
+                        "(interleaved, the default, times both under the same machine load)")
     add_config_option(p)
     add_json_option(p)
 
@@ -70,6 +74,8 @@ def _stage_times(stats_csv: Path) -> dict[str, dict[str, float]]:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
+    import dataclasses
+
     from sgm_odometry.baseline import run_kiss_baseline
     from sgm_odometry.datasets.kitti import KittiDataset
     from sgm_odometry.errors import DataError
@@ -89,10 +95,28 @@ def run(args: argparse.Namespace) -> int:
         raise DataError(f"{ds.seq_dir}: bench slam needs consecutive frames from 000000 (kiss_icp_pipeline reads them so)")
     from tqdm import tqdm
 
-    with tqdm(total=len(frames), unit="scan", desc="sgm-odometry", disable=None) as bar:
-        s = run_sequence(ds, config, args.out, progress=lambda d, t, r: bar.update(1), max_frames=len(frames))
-    with tqdm(total=len(frames), unit="scan", desc="KISS-ICP (in process)", disable=None) as bar:
-        base = run_kiss_baseline(ds, config, frames, progress=lambda d, t: bar.update(1))
+    from sgm_odometry.baseline import KissBaseline
+
+    stepper = KissBaseline(ds, config)
+    side_s = [0.0]  # wall time spent in the baseline inside our run (taken out of our fps)
+
+    def beside(done: int, total: int, res: Any) -> None:
+        bar.update(1)
+        if not args.sequential:
+            t0 = time.perf_counter()
+            stepper.step(int(frames[done - 1]) if res is None else res.frame_index)
+            side_s[0] += time.perf_counter() - t0
+
+    desc = "sgm-odometry" + ("" if args.sequential else " + KISS-ICP (interleaved)")
+    with tqdm(total=len(frames), unit="scan", desc=desc, disable=None) as bar:
+        s = run_sequence(ds, config, args.out, progress=beside, max_frames=len(frames))
+    if args.sequential:
+        with tqdm(total=len(frames), unit="scan", desc="KISS-ICP (in process)", disable=None) as bar:
+            base = run_kiss_baseline(ds, config, frames, progress=lambda d, t: bar.update(1))
+    else:
+        base = stepper.result()
+        own = s.wall_s - side_s[0]
+        s = dataclasses.replace(s, wall_s=own, fps=(s.frames / own) if own > 0 else 0.0)
     loops = read_loops_csv(s.run_dir / "loops.csv")
     figs = slam_figures(gt, ds.calib, s.frame_indices, s.odometry_poses_lidar, s.optimised_poses_lidar, loops,
                         (base.frame_indices, base.poses_lidar), plot_dir=s.run_dir / "plots")
