@@ -79,6 +79,8 @@ matching:
   sinkhorn_iterations: 50
   match_threshold: 0.7
   min_instances: 3
+  registration_top_k: 3
+  registration_min_prob: 0.02
   weights_path: null
   inference_threads: 1
 registration:

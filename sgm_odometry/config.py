@@ -278,6 +278,14 @@ class MatchingConfig(_Strict):
     sinkhorn_iterations: int = Field(50, ge=1, le=1000, description="Sinkhorn iterations of the optimal matching layer")
     match_threshold: float = Field(0.7, gt=0.0, lt=1.0, description="T: a mutual best pair is a match when P_ij > T")
     min_instances: int = Field(3, ge=1, description="fewer instances on either side: no matches (caller falls back)")
+    registration_top_k: int = Field(
+        3, ge=0, le=20, description="registration candidates for RANSAC: each instance's k most probable partners in the "
+        "soft assignment, both directions (0: the hard matches only). Far pairs keep few mutual P > T matches; their "
+        "true partners are usually among the top 3 (sim 08, >= 10 m: coarse RR 79 -> 98 %)"
+    )
+    registration_min_prob: float = Field(
+        0.02, ge=0.0, lt=1.0, description="registration candidates need P_ij above this"
+    )
     weights_path: str | None = Field(
         None, description="DeepSGM weights file (.pt); null: the weights shipped in sgm_odometry/matching/weights/deepsgm.pt"
     )

@@ -150,7 +150,8 @@ def _run(args: argparse.Namespace, threads: int) -> int:
     else:
         matcher, wpath = None, None
     if matcher is not None:
-        source: Any = UnionCorrespondences(matcher, cfg) if args.matcher == "both" else MatcherCorrespondences(matcher)
+        source: Any = UnionCorrespondences(matcher, cfg) if args.matcher == "both" else MatcherCorrespondences(
+            matcher, cfg.matching.registration_top_k, cfg.matching.registration_min_prob)
         meta = matcher.metadata or {}
         weights_note = {"path": str(wpath), "ablation": meta.get("ablation"), "architecture_hash": meta.get("architecture_hash"),
                         "extra": meta.get("extra", {})}

@@ -241,18 +241,25 @@ class DescriptorCorrespondences:
 
 
 class MatcherCorrespondences:
-    """Hard mutual DeepSGM matches (``P_ij > T``) from a loaded matcher (anything with ``match_detailed``)."""
+    """DeepSGM correspondences from a loaded matcher (anything with ``match_detailed``): RANSAC gets the
+    registration candidates (``matching.registration_top_k`` / ``_min_prob``: each instance's most probable
+    partners; the hard matches when top_k is 0); ``last_hard`` keeps the hard mutual matches (``P_ij > T``),
+    on which IP / IR are measured as in the paper."""
 
     name = "deepsgm"
 
-    def __init__(self, matcher: Any) -> None:
+    def __init__(self, matcher: Any, top_k: int = 0, min_prob: float = 0.0) -> None:
         self.matcher = matcher
+        self.top_k = int(top_k)
+        self.min_prob = float(min_prob)
         self.last_status = ""
+        self.last_hard: Matches | None = None
 
     def __call__(self, source: FrameData, target: FrameData) -> Matches:
         res = self.matcher.match_detailed(source.instances, source.graph, target.instances, target.graph)
         self.last_status = str(res.status)
-        return res.matches
+        self.last_hard = res.matches
+        return res.candidates(self.top_k, self.min_prob) if self.top_k > 0 else res.matches
 
 
 class UnionCorrespondences:
@@ -262,14 +269,18 @@ class UnionCorrespondences:
     name = "deepsgm+descriptor"
 
     def __init__(self, matcher: Any, config: Config) -> None:
-        self.matcher = MatcherCorrespondences(matcher)
+        mc = config.matching
+        self.matcher = MatcherCorrespondences(matcher, mc.registration_top_k, mc.registration_min_prob)
         self.descriptor = DescriptorCorrespondences(config)
+        self.last_hard: Matches | None = None
 
     def __call__(self, source: FrameData, target: FrameData) -> Matches:
         from sgm_odometry.loop_closure.closer import merge_matches
 
-        return merge_matches(self.matcher(source, target), self.descriptor(source, target),
-                             len(source.instances), len(target.instances))
+        out = merge_matches(self.matcher(source, target), self.descriptor(source, target),
+                            len(source.instances), len(target.instances))
+        self.last_hard = self.matcher.last_hard
+        return out
 
 
 # ------------------------------------------------------------------------------------------------ one pair
@@ -432,9 +443,11 @@ def bench_pair(
 
     # --- instance method
     t0, c0 = time.perf_counter(), time.thread_time()
-    matches = correspondences(source, target)
+    matches = correspondences(source, target)  # what RANSAC gets (registration candidates)
     match_ms = 1e3 * (time.perf_counter() - t0)
     match_cpu_ms = 1e3 * (time.thread_time() - c0)
+    hard = getattr(correspondences, "last_hard", None)
+    hard = matches if hard is None else hard  # the matcher's own matches: IP / IR and n_matches
     res = register_pair(
         source.prepared,
         target.prepared,
@@ -452,7 +465,8 @@ def bench_pair(
         "T_i_j": main_T,
         **judge(main_T),
         "accepted": bool(res.accepted),
-        "n_matches": int(len(matches)),
+        "n_matches": int(len(hard)),
+        "n_candidates": int(len(matches)),
         "n_ransac_inliers": n_inl,
         "method": f"{correspondences.name}+ransac+icp" if res.method != "none" else "none",
         "quality": float(res.quality),
@@ -466,13 +480,14 @@ def bench_pair(
         "T_i_j": coarse_T,
         **judge(coarse_T),
         "accepted": coarse_acc,
-        "n_matches": int(len(matches)),
+        "n_matches": int(len(hard)),
+        "n_candidates": int(len(matches)),
         "n_ransac_inliers": n_inl,
         "method": f"{correspondences.name}+ransac" if coarse_T is not None else "none",
         "reason": None if coarse_T is not None else (co.reason if co is not None else "no coarse step"),
         "ms": match_ms + float(res.timings_ms.get("coarse", 0.0)),
     }
-    out["matching"] = _ip_ir(source, target, matches, T_judge_turned, config.semantics.gt_match_radius_m)
+    out["matching"] = _ip_ir(source, target, hard, T_judge_turned, config.semantics.gt_match_radius_m)
     if co is not None and co.success and co.n_inliers:
         inl = Matches(
             np.asarray(matches.pairs)[co.inlier_indices], np.asarray(matches.scores)[co.inlier_indices],

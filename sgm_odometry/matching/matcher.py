@@ -137,6 +137,29 @@ def hard_matches(prob: NDArray[np.float64], threshold: float) -> Matches:
     return Matches(pairs, scores, ux, uy)
 
 
+def candidate_matches(prob: NDArray[np.float64], top_k: int, min_prob: float) -> Matches:
+    """Registration candidates from a (M+1, N+1) assignment with the dustbin last: for every instance of X its
+    ``top_k`` most probable partners in Y, and for every instance of Y its ``top_k`` in X, with P_ij > ``min_prob``
+    (union, not mutual; scores P_ij). A superset of the mutual hard matches above ``min_prob``; RANSAC picks the
+    consistent subset. ``unmatched_*`` list instances without any candidate."""
+    m, n = prob.shape[0] - 1, prob.shape[1] - 1
+    if m <= 0 or n <= 0 or top_k <= 0:
+        return _empty(max(m, 0), max(n, 0))
+    p = np.asarray(prob[:m, :n], dtype=np.float64)
+    kr, kc = min(top_k, n), min(top_k, m)
+    cols = np.argpartition(-p, kr - 1, axis=1)[:, :kr]  # (M, kr) best columns of each row
+    rows = np.argpartition(-p, kc - 1, axis=0)[:kc, :]  # (kc, N) best rows of each column
+    i = np.concatenate([np.repeat(np.arange(m), kr), rows.reshape(-1)])
+    j = np.concatenate([cols.reshape(-1), np.tile(np.arange(n), kc)])
+    keep = p[i, j] > min_prob
+    key = np.unique(i[keep] * n + j[keep])
+    pairs = np.column_stack([key // n, key % n]).astype(np.int64)
+    scores = p[pairs[:, 0], pairs[:, 1]].astype(np.float64)
+    ux = np.setdiff1d(np.arange(m), pairs[:, 0]).astype(np.int64)
+    uy = np.setdiff1d(np.arange(n), pairs[:, 1]).astype(np.int64)
+    return Matches(pairs, scores, ux, uy)
+
+
 def _empty(m: int, n: int) -> Matches:
     return Matches(np.zeros((0, 2), np.int64), np.zeros(0), np.arange(m, dtype=np.int64), np.arange(n, dtype=np.int64))
 
@@ -158,6 +181,13 @@ class MatchResult:
     @property
     def ok(self) -> bool:
         return self.status == "ok"
+
+    def candidates(self, top_k: int, min_prob: float) -> Matches:
+        """Registration candidates from the soft assignment (:func:`candidate_matches`); the hard matches when
+        ``top_k`` is 0 or the match was skipped."""
+        if top_k <= 0 or self.status in ("too_few_instances", "non_finite_input") or self.assignment.size == 0:
+            return self.matches
+        return candidate_matches(self.assignment, top_k, min_prob)
 
 
 class DeepSGMMatcher:

@@ -43,7 +43,10 @@ ABLATIONS: dict[str, dict[str, bool]] = {
 }
 
 #: keys of MatchingConfig that do not change the architecture (may differ from the weights file's).
-RUNTIME_KEYS = frozenset({"sinkhorn_iterations", "match_threshold", "min_instances", "weights_path", "inference_threads"})
+RUNTIME_KEYS = frozenset({
+    "sinkhorn_iterations", "match_threshold", "min_instances", "weights_path", "inference_threads",
+    "registration_top_k", "registration_min_prob",
+})
 
 
 def ablation_name(cfg: MatchingConfig) -> str:

@@ -274,10 +274,13 @@ def test_union_source_keeps_matcher_and_descriptor_pairs(frames_a):
     class FakeMatcher:
         def match_detailed(self, ix, gx, iy, gy):
             assert (ix, iy) == (src.instances, tgt.instances)  # X = source (frame j), Y = target (frame i)
-            return SimpleNamespace(matches=fake, status="ok")
+            return SimpleNamespace(matches=fake, status="ok", candidates=lambda top_k, min_prob: fake)
 
     desc = DescriptorCorrespondences(CFG)(src, tgt)
     both = UnionCorrespondences(FakeMatcher(), CFG)(src, tgt)
     got = {tuple(p) for p in both.pairs.tolist()}
     assert got == {tuple(p) for p in desc.pairs.tolist()} | {(0, 0), (1, 2)}
     assert MatcherCorrespondences(FakeMatcher())(src, tgt) is fake
+    u = UnionCorrespondences(FakeMatcher(), CFG)
+    u(src, tgt)
+    assert u.last_hard is fake  # IP / IR are measured on the matcher's own matches

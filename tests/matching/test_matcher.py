@@ -7,7 +7,7 @@ import torch
 
 from sgm_odometry.config import Config, config_from_dict
 from sgm_odometry.errors import ModelError
-from sgm_odometry.matching.matcher import DeepSGMMatcher, hard_matches, read_weights, save_weights
+from sgm_odometry.matching.matcher import DeepSGMMatcher, candidate_matches, hard_matches, read_weights, save_weights
 from sgm_odometry.matching.model import DeepSGM
 from sgm_odometry.matching.synthetic import knn_graph
 
@@ -38,6 +38,29 @@ def test_hard_matches_are_mutual_and_above_threshold() -> None:
     # not mutual: row 1's best is column 1 but column 1's best is row 0
     q = np.array([[0.2, 0.75, 0.05], [0.1, 0.6, 0.3], [0.7, 0.1, 1.0]])
     assert hard_matches(q, 0.5).pairs.tolist() == [[0, 1]]
+
+
+def test_candidate_matches_top_k_both_directions() -> None:
+    p = np.array(
+        [
+            [0.50, 0.30, 0.01, 0.19],  # row 0: best 0, then 1
+            [0.40, 0.05, 0.45, 0.10],  # row 1: best 2, then 0
+            [0.03, 0.60, 0.02, 0.35],  # row 2: best 1
+            [0.07, 0.05, 0.52, 0.00],  # dustbin row (never a candidate)
+        ]
+    )
+    one = candidate_matches(p, 1, 0.0)
+    # rows' bests (0,0), (1,2), (2,1) and columns' bests (0,0), (2,1), (1,2): the mutual set here
+    assert sorted(map(tuple, one.pairs.tolist())) == [(0, 0), (1, 2), (2, 1)]
+    two = candidate_matches(p, 2, 0.2)
+    got = sorted(map(tuple, two.pairs.tolist()))
+    # top-2 of rows: (0,0),(0,1),(1,2),(1,0),(2,1),(2,0); of columns: (0,0),(1,0),(2,1),(0,1),(1,2),(0,2); P > 0.2
+    assert got == [(0, 0), (0, 1), (1, 0), (1, 2), (2, 1)]
+    assert np.allclose(two.scores, [p[i, j] for i, j in two.pairs])
+    for i, j in hard_matches(p, 0.4).pairs.tolist():  # a superset of the hard matches above min_prob
+        assert (i, j) in got
+    assert len(candidate_matches(p, 0, 0.0)) == 0 and len(candidate_matches(np.zeros((1, 3)), 2, 0.0)) == 0
+    assert candidate_matches(p, 2, 0.99).unmatched_x.tolist() == [0, 1, 2]
 
 
 def test_save_load_roundtrip_and_match(tmp_path: Path) -> None:
