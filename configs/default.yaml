@@ -172,6 +172,8 @@ loop_closure:
   max_drift_rotation_deg: 15.0
   max_drift_deg_per_100m: 3.0
   correspondences: both
+  matcher_top_k: 3
+  matcher_min_prob: 0.02
   descriptor:
     pair_bin_m: 4.0
     pair_max_distance_m: 60.0

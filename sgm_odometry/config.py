@@ -394,6 +394,11 @@ class LoopClosureConfig(_Strict):
     correspondences: Literal["descriptor", "matcher", "both"] = Field(
         "both", description="verification correspondences: descriptor proposals, the instance matcher, or their union"
     )
+    matcher_top_k: int = Field(
+        3, ge=0, le=20, description="the matcher contributes each instance's k most probable partners in its soft "
+        "assignment (as matching.registration_top_k for pairs); 0: only its hard mutual matches"
+    )
+    matcher_min_prob: float = Field(0.02, ge=0.0, lt=1.0, description="those partners need P_ij above this")
     descriptor: LoopDescriptorConfig = Field(default_factory=LoopDescriptorConfig)
     verify: LoopVerifyConfig = Field(default_factory=LoopVerifyConfig)
 

@@ -63,11 +63,14 @@ def merge_matches(a: Matches, b: Matches, n_x: int, n_y: int) -> Matches:
 class CorrespondenceVerifier:
     """Verify callable using descriptor proposals, an instance matcher, or both (see the module docstring)."""
 
-    def __init__(self, config: LoopClosureConfig, matcher: InstanceMatcherLike | None = None) -> None:
+    def __init__(self, config: LoopClosureConfig, matcher: InstanceMatcherLike | None = None,
+                 top_k: int = 0, min_prob: float = 0.0) -> None:
         from sgm_odometry.loop_closure.verify import GeometricVerifier
 
         self.geometric = GeometricVerifier(config.verify, config.descriptor)
         self.matcher = matcher
+        #: registration candidates per instance from the matcher's soft assignment (0: its hard matches)
+        self.top_k, self.min_prob = int(top_k), float(min_prob)
         self.mode = config.correspondences if matcher is not None else "descriptor"
         # matcher encodings of recent keyframes (a query is verified against up to max_verifications candidates)
         self._encodings: OrderedDict[int, Any] = OrderedDict()
@@ -92,7 +95,11 @@ class CorrespondenceVerifier:
         try:
             if hasattr(self.matcher, "encode_scene") and hasattr(self.matcher, "match_encoded"):
                 # each keyframe encoded once, not once per (query, candidate) pair
-                return self.matcher.match_encoded(self._encoding(query), self._encoding(candidate))  # type: ignore[attr-defined]
+                eq, ec = self._encoding(query), self._encoding(candidate)
+                if self.top_k > 0 and hasattr(self.matcher, "match_encoded_detailed"):
+                    # RANSAC gets the registration candidates of the soft assignment, as in pair registration
+                    return self.matcher.match_encoded_detailed(eq, ec).candidates(self.top_k, self.min_prob)  # type: ignore[attr-defined]
+                return self.matcher.match_encoded(eq, ec)  # type: ignore[attr-defined]
             return self.matcher.match(query.instances, query.graph, candidate.instances, candidate.graph)
         except Exception as err:  # noqa: BLE001 - a failing matcher must not stop the run; proposals remain
             log.warning("loop verification: matcher failed (%s); using descriptor proposals", err)
@@ -124,7 +131,8 @@ class LoopCloser:
             config.keyframe_distance_m, config.keyframe_rotation_deg, config.keyframe_max_frame_gap
         )
         self.database = KeyframeDatabase()
-        self.detector = LoopDetector(config, self.database, verify=CorrespondenceVerifier(config, matcher))
+        self.detector = LoopDetector(config, self.database, verify=CorrespondenceVerifier(
+            config, matcher, config.matcher_top_k, config.matcher_min_prob))
         self._params = DescriptorParams.from_config(config.descriptor)
         self.last_detection: LoopDetection | None = None
         #: keyframes stored since the last accepted loop (detection pauses for ``cooldown_keyframes`` of them)

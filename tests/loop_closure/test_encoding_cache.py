@@ -48,3 +48,20 @@ def test_keyframes_are_encoded_once_and_matches_equal_the_plain_path() -> None:
     unsaved = _kf(-1, 4)  # not in the database yet: encoded, never cached
     v._matcher_matches(unsaved, cands[1]); v._matcher_matches(unsaved, cands[1])
     assert m.encoded.count(4) == 2
+
+
+def test_verifier_uses_the_soft_assignment_candidates() -> None:
+    from sgm_odometry.matching.matcher import MatchResult, candidate_matches, hard_matches
+
+    prob = np.array([[0.50, 0.30, 0.20], [0.35, 0.40, 0.25], [0.15, 0.30, 0.0]])  # 2 x 2 + dustbins
+
+    class SoftMatcher(CountingMatcher):
+        def match_encoded_detailed(self, enc_x, enc_y) -> MatchResult:  # noqa: ANN001
+            return MatchResult(hard_matches(prob, 0.45), prob, "ok")
+
+    q, c = _kf(5, 2), _kf(1, 2)
+    hard = CorrespondenceVerifier(LoopClosureConfig(matcher_top_k=0), SoftMatcher())._matcher_matches(q, c)
+    assert hard.pairs.tolist() == [[0, 0], [1, 1]]  # top_k 0: match_encoded (here the plain i <-> i path)
+    soft = CorrespondenceVerifier(LoopClosureConfig(), SoftMatcher(), top_k=2, min_prob=0.2)._matcher_matches(q, c)
+    want = candidate_matches(prob, 2, 0.2)
+    assert soft.pairs.tolist() == want.pairs.tolist() and len(soft) == 4
