@@ -28,7 +28,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _ensure_simulated(root: Path, route_name: str, frames: int | None, seed: int, config: Any) -> None:
-    from sgm_odometry.io.provenance import read_simulation_marker, simulation_metadata, write_simulation_marker
+    from sgm_odometry.datasets.synthetic import simulation_metadata
+    from sgm_odometry.io.provenance import read_simulation_marker, write_simulation_marker
     from sgm_odometry.simulation import LidarSimulator, SimSettings, make_route, write_sequence
 
     seq = root / "sequences" / "00"

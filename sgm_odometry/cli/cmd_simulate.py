@@ -33,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from sgm_odometry.errors import SimulationError
-    from sgm_odometry.io.provenance import simulation_metadata, write_simulation_marker
+    from sgm_odometry.datasets.synthetic import simulation_metadata
+    from sgm_odometry.io.provenance import write_simulation_marker
     from sgm_odometry.simulation import LidarSimulator, SimSettings, check_output, make_route, write_sequence
 
     cfg = load_config_arg(args)

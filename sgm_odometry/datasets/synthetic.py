@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,6 +37,14 @@ def simulator_code_hash() -> str:
     for f in sorted(Path(sim.__file__).parent.glob("*.py")):
         h.update(f.name.encode() + f.read_bytes())
     return h.hexdigest()[:16]
+
+
+def simulation_metadata(route_name: str, seed: int, frames: int) -> dict[str, Any]:
+    """What a simulated sequence's marker records: route, seed, frames, simulator code hash, package version."""
+    from sgm_odometry import __version__
+
+    return {"route": route_name, "seed": int(seed), "frames": int(frames), "simulator_code_hash": simulator_code_hash(),
+            "version": __version__}
 
 
 class SyntheticDataset:

@@ -42,11 +42,3 @@ def read_simulation_marker(seq_dir: Path | str) -> dict[str, Any] | None:
         return {}
     return data
 
-
-def simulation_metadata(route_name: str, seed: int, frames: int) -> dict[str, Any]:
-    """What a simulated sequence's marker records: route, seed, frames, simulator code hash, package version."""
-    from sgm_odometry import __version__
-    from sgm_odometry.datasets.synthetic import simulator_code_hash
-
-    return {"route": route_name, "seed": int(seed), "frames": int(frames), "simulator_code_hash": simulator_code_hash(),
-            "version": __version__}
