@@ -284,3 +284,29 @@ def test_union_source_keeps_matcher_and_descriptor_pairs(frames_a):
     u = UnionCorrespondences(FakeMatcher(), CFG)
     u(src, tgt)
     assert u.last_hard is fake  # IP / IR are measured on the matcher's own matches
+
+
+def test_ransac_gets_the_candidates_ip_uses_the_hard_matches(frames_a, world_a):
+    """A source whose candidates differ from its hard matches: RANSAC registers from the candidates (the
+    descriptor proposals here), n_matches / IP count the hard matches (one wrong pair)."""
+    from sgm_odometry.types import Matches
+
+    desc = DescriptorCorrespondences(CFG)
+    wrong = Matches(np.array([[0, 1]]), np.array([0.9]), np.zeros(0, np.int64), np.zeros(0, np.int64))
+
+    class Split:
+        name = "split"
+
+        def __init__(self) -> None:
+            self.last_hard = None
+
+        def __call__(self, source, target):
+            self.last_hard = wrong
+            return desc(source, target)
+
+    out = bench_pair(0, 1, frames_a[0], frames_a[1], _gt(world_a, 0, 1), Split(), CFG,
+                     BenchOptions(baselines=False, refine_gt="never"))
+    assert out["main"]["success"] and out["main"]["n_matches"] == 1
+    assert out["main"]["n_candidates"] == len(desc(frames_a[1], frames_a[0])) > 1
+    assert out["matching"]["n_correct_matches"] <= 1  # IP over the one hard pair, not over the candidates
+    assert out["matching"]["ip"] in (0.0, 1.0)
