@@ -14,7 +14,7 @@ import pytest
 
 from sgm_odometry.io.pointcloud import read_bin, read_label
 from sgm_odometry.labelmap import semantic_kitti
-from sgm_odometry.segmentation.segmenter import SHIPPED_WEIGHTS, load_weights, make_segmenter
+from sgm_odometry.segmentation.segmenter import SHIPPED_WEIGHTS, load_weights, make_segmenter, weights_intensity_reference
 
 REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
 
@@ -26,6 +26,10 @@ def test_shipped_weights_load_and_are_small() -> None:
     assert SHIPPED_WEIGHTS.stat().st_size < 3_000_000
     assert meta["projection"]["height"] == 64 and len(meta["channel_mean"]) == 5
     assert "val" in meta["extra"] and meta["extra"]["data"]["kind"] == "simulate"
+    # trained on histogram-matched intensities: the reference quantiles travel with the weights
+    ref, _bins = weights_intensity_reference(meta, SHIPPED_WEIGHTS)
+    assert meta["intensity_normalisation"]["mode"] == "quantile" and ref is not None and ref.shape == (101,)
+    assert 0.1 < float(ref[50]) < 0.5  # the simulator's median reflectance (0.28)
 
 
 def test_shipped_weights_on_a_real_frame() -> None:
@@ -40,4 +44,4 @@ def test_shipped_weights_on_a_real_frame() -> None:
     assert acc > ACC_FLOOR, acc
 
 
-ACC_FLOOR = 0.15  # measured 0.278 with the shipped weights (07/000000); a broken input path gives ~0.03
+ACC_FLOOR = 0.15  # measured 0.362 with the shipped weights (07/000000; 0.278 before the intensity matching); a broken input path gives ~0.03
