@@ -1,6 +1,7 @@
 """``sgm-odometry bench segmentation``: the built-in segmenter's accuracy, speed and effect on the pipeline.
 
-    sgm-odometry bench segmentation --json seg.json                    # held-out sim 08-10, real frames, pipeline on sim 08
+    sgm-odometry bench segmentation --json seg.json       # held-out sim 08-10, real frames, pipeline on sim 08 and 06 (revisit)
+    sgm-odometry bench segmentation --loop-frames 0       # without the 1000-frame comparison with a revisit
     sgm-odometry bench segmentation --no-pipeline --frames-per-sequence 20
 
 1. Held-out simulated scans (sequences 08-10 by default; the simulator follows the KITTI poses with world seed
