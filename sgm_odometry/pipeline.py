@@ -325,11 +325,13 @@ class SlamPipeline:
         self._ensure_components(None)
         assert self._kiss is not None
         path = PATH_KISS
+        # frames since the last registered scan (> 1 after unreadable scans): the motion model spans the gap
+        steps = 1 if self._prev is None else max(1, scan.frame_index - self._prev[0])
         if T_prev_curr is not None and self._prev is not None:
             T_init = self._prev[3] @ T_prev_curr
             fe = self.config.frontend
             seed: NDArray[np.float64] | None = T_init
-            T_pred = self._kiss.prediction()
+            T_pred = self._kiss.prediction(steps)
             agree = se3_inverse(T_init) @ T_pred
             pt, pr = float(np.linalg.norm(agree[:3, 3])), _rot_deg(agree)
             if pt <= fe.seed_agree_translation_m and pr <= fe.seed_agree_rotation_deg:
@@ -342,19 +344,20 @@ class SlamPipeline:
                 seed = None
                 reason = f"instance estimate ({n_inliers} inliers) disagrees with the motion model ({pt:.2f} m, {pr:.1f} deg)"
             if seed is None:
-                est = self._kiss.estimate(scan.points)
+                est = self._kiss.estimate(scan.points, steps=steps)
             else:
-                est = self._kiss.estimate(scan.points, initial_guess=seed, max_iterations=fe.seeded_icp_max_iterations)
+                est = self._kiss.estimate(scan.points, initial_guess=seed, max_iterations=fe.seeded_icp_max_iterations,
+                                          steps=steps)
                 dev = se3_inverse(T_init) @ est.T_world_lidar
                 dt, dr = float(np.linalg.norm(dev[:3, 3])), _rot_deg(dev)
                 if dt <= fe.max_coarse_fine_translation_m and dr <= fe.max_coarse_fine_rotation_deg:
                     path = PATH_DEEPSGM
                 else:
                     reason = f"ICP left the instance estimate ({dt:.2f} m, {dr:.1f} deg)"
-                    est = self._kiss.estimate(scan.points)
+                    est = self._kiss.estimate(scan.points, steps=steps)
         else:
-            est = self._kiss.estimate(scan.points)
-        self._kiss.commit(est)
+            est = self._kiss.estimate(scan.points, steps=steps)
+        self._kiss.commit(est, steps=steps)
         T_world_lidar = np.asarray(est.T_world_lidar, dtype=np.float64)
         timer.lap("register")
 

@@ -65,3 +65,28 @@ def transform_points(T_a_b: Array, points_b: NDArray[np.floating]) -> NDArray[np
     """Apply a (4,4) transform to (N,3) points given in frame b; returns (N,3) points in frame a."""
     pts = np.asarray(points_b, dtype=np.float64)[:, :3]
     return pts @ T_a_b[:3, :3].T + T_a_b[:3, 3]
+
+
+def _hat(w: Array) -> Array:
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _left_jacobian(w: Array) -> Array:
+    """SO(3) left Jacobian V of the rotation vector w: t = V u in exp of the twist (w, u)."""
+    th = float(np.linalg.norm(w))
+    W = _hat(w)
+    if th < 1e-8:
+        return np.eye(3) + 0.5 * W + W @ W / 6.0
+    return np.eye(3) + (1.0 - np.cos(th)) / th**2 * W + (th - np.sin(th)) / th**3 * (W @ W)
+
+
+def se3_power(T: Array, exponent: float) -> Array:
+    """``T ** exponent`` on SE(3) (4, 4): exp(exponent * log(T)); e.g. 1/k of a motion made over k steps at
+    constant velocity (screw motion). Rotations up to pi."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.asarray(T, dtype=np.float64)
+    w = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+    u = np.linalg.solve(_left_jacobian(w), T[:3, 3])
+    w2, u2 = exponent * w, exponent * u
+    return se3_from_rt(Rotation.from_rotvec(w2).as_matrix(), _left_jacobian(w2) @ u2)

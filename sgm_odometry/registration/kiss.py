@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from sgm_odometry.config import KissIcpConfig
 from sgm_odometry.errors import RegistrationError
-from sgm_odometry.geometry.se3 import is_se3, se3_inverse
+from sgm_odometry.geometry.se3 import is_se3, se3_inverse, se3_power
 
 log = logging.getLogger(__name__)
 
@@ -184,10 +184,11 @@ class KissOdometry:
         run_icp: bool,
         initial_guess: Array | None = None,
         max_iterations: int | None = None,
+        steps: int = 1,
     ) -> KissEstimate:
         k = self._kiss
         xyz, ts = self._frame(points, timestamps)
-        pred = np.asarray(k.last_pose @ k.last_delta, dtype=np.float64)
+        pred = self._predict(steps)
         guess = pred
         if initial_guess is not None:
             guess = np.asarray(initial_guess, dtype=np.float64)
@@ -217,12 +218,19 @@ class KissOdometry:
             registered = True
         return KissEstimate(T, pred, guess, frame_downsample, source, sigma, registered)
 
-    def prediction(self) -> Array:
-        """(4, 4) constant-velocity prediction ``last_pose @ last_delta`` of the next ``T_world_lidar``
-        (a pending frame is committed first)."""
-        self.flush()
+    def _predict(self, steps: int) -> Array:
         k = self._kiss
-        return np.asarray(k.last_pose @ k.last_delta, dtype=np.float64)
+        delta = np.asarray(k.last_delta, dtype=np.float64)
+        if steps > 1:
+            delta = np.linalg.matrix_power(delta, int(steps))
+        return np.asarray(k.last_pose @ delta, dtype=np.float64)
+
+    def prediction(self, steps: int = 1) -> Array:
+        """(4, 4) constant-velocity prediction ``last_pose @ last_delta ** steps`` of ``T_world_lidar``
+        ``steps`` frames after the last committed one (steps > 1: frames in between were skipped; a pending
+        frame is committed first)."""
+        self.flush()
+        return self._predict(max(1, int(steps)))
 
     def estimate(
         self,
@@ -230,6 +238,7 @@ class KissOdometry:
         timestamps: NDArray[np.floating] | None = None,
         initial_guess: Array | None = None,
         max_iterations: int | None = None,
+        steps: int = 1,
     ) -> KissEstimate:
         """KISS-ICP's estimate for a new scan without changing any state (a pending frame is committed first).
 
@@ -241,16 +250,20 @@ class KissOdometry:
                 correspondence threshold stays KISS-ICP's adaptive one.
             max_iterations: stop ICP after this many Gauss-Newton iterations (default: KISS-ICP's
                 ``max_iterations``, i.e. run to its convergence criterion). Meant for a good initial guess.
+            steps: frames since the last committed one (> 1 after skipped scans): the motion-model prediction
+                covers that many frames.
         """
         self.flush()
-        return self._prepare(points, timestamps, run_icp=True, initial_guess=initial_guess, max_iterations=max_iterations)
+        return self._prepare(points, timestamps, run_icp=True, initial_guess=initial_guess,
+                             max_iterations=max_iterations, steps=max(1, int(steps)))
 
-    def commit(self, estimate: KissEstimate, T_world_lidar: Array | None = None) -> None:
+    def commit(self, estimate: KissEstimate, T_world_lidar: Array | None = None, steps: int = 1) -> None:
         """Run KISS-ICP's update step for ``estimate`` at ``T_world_lidar`` (default: the estimate's own pose).
 
         Updates the adaptive threshold with ``inv(prediction) @ T``, inserts the scan into the local map at
         ``T`` (and drops voxels beyond max range), and sets ``last_delta``/``last_pose`` so the next
-        prediction continues from ``T``.
+        prediction continues from ``T``. ``steps`` > 1 (frames skipped since the last commit): ``last_delta``
+        is the per-frame motion, ``(inv(last_pose) @ T) ** (1 / steps)``, not the whole gap's.
         """
         if self._pending is not None and estimate is not self._pending:
             self.flush()
@@ -263,6 +276,8 @@ class KissOdometry:
         if estimate.frame_downsample.shape[0]:
             k.local_map.update(estimate.frame_downsample, T)
         k.last_delta = se3_inverse(k.last_pose) @ T
+        if steps > 1:
+            k.last_delta = se3_power(k.last_delta, 1.0 / int(steps))
         k.last_pose = T.copy()
         self._n_frames += 1
 

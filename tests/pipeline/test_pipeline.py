@@ -183,3 +183,21 @@ def test_motion_model_seed_when_it_agrees_with_the_instance_estimate(sim_root: P
     assert not any("motion model" in r["reason"] for r in _stats(ref.run_dir))
     d = np.linalg.norm(got.odometry_poses_lidar[:, :3, 3] - ref.odometry_poses_lidar[:, :3, 3], axis=1)
     assert d.max() < 0.05, d
+
+
+def test_skipped_scans_do_not_break_the_motion_model(sim_root: Path) -> None:
+    """After a gap of unreadable scans the motion model spans the gap (prediction over 5 frames) and keeps the
+    per-frame motion afterwards, not the whole gap's (which would overshoot the next scan by 4 frames)."""
+    from sgm_odometry.pipeline import SlamPipeline
+
+    ds = KittiDataset(sim_root, "00")
+    pipe = SlamPipeline(config_from_dict({"frontend": {"use_matcher": False}}))
+    for f in (0, 1, 2, 3, 4, 9):  # frames 5-8 unreadable
+        res = pipe.process(ds.scan(f))
+    gt = _gt_rel(ds, np.array([0, 1, 2, 3, 4, 9, 10]))
+    per_frame_gt = float(np.linalg.norm((np.linalg.inv(gt[5]) @ gt[6])[:3, 3]))  # motion 9 -> 10
+    assert per_frame_gt > 0.3  # the route moves enough for the check to mean something
+    step = float(np.linalg.norm(pipe._kiss.last_delta()[:3, 3]))
+    assert abs(step - per_frame_gt) < 0.25 * per_frame_gt, (step, per_frame_gt)
+    err = np.linalg.norm(res.T_world_lidar[:3, 3] - gt[5][:3, 3])
+    assert err < 0.3, f"the scan after the gap was registered {err:.2f} m off"
