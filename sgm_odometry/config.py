@@ -379,8 +379,10 @@ class LoopClosureConfig(_Strict):
     )
     max_verifications: int = Field(5, ge=1, le=100, description="at most this many candidates verified per query")
     cooldown_keyframes: int = Field(
-        2, ge=0, description="after an accepted loop, the next this many keyframes are stored without loop detection "
-        "(a revisit still gets a loop every cooldown_keyframes + 1 keyframes; 0: detect at every keyframe)"
+        0, ge=0, description="after an accepted loop, the next this many keyframes are stored without loop detection "
+        "(cheaper: a revisit gets a loop every cooldown_keyframes + 1 keyframes at most; 0: detect at every keyframe). "
+        "Off by default: with 2, simulated KITTI-00 closed 4 of 5 revisits (a 31-frame revisit lost its only "
+        "sub-3 m chances to the pause)"
     )
     max_accepted: int = Field(1, ge=1, le=100, description="stop verifying a query after this many accepted loops")
     max_drift_fraction: float = Field(
