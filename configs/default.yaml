@@ -165,7 +165,7 @@ loop_closure:
   radius_top_k: 2
   worker_process: false
   max_verifications: 5
-  cooldown_keyframes: 0
+  cooldown_keyframes: 2
   max_accepted: 1
   max_drift_fraction: 0.1
   max_drift_base_m: 5.0

@@ -379,10 +379,9 @@ class LoopClosureConfig(_Strict):
     )
     max_verifications: int = Field(5, ge=1, le=100, description="at most this many candidates verified per query")
     cooldown_keyframes: int = Field(
-        0, ge=0, description="after an accepted loop, the next this many keyframes are stored without loop detection "
-        "(cheaper: a revisit gets a loop every cooldown_keyframes + 1 keyframes at most; 0: detect at every keyframe). "
-        "Off by default: with 2, simulated KITTI-00 closed 4 of 5 revisits (a 31-frame revisit lost its only "
-        "sub-3 m chances to the pause)"
+        2, ge=0, description="after an accepted loop, the next this many keyframes are stored without loop detection "
+        "(a revisit still gets a loop every cooldown_keyframes + 1 keyframes; 0: detect at every keyframe). Simulated "
+        "KITTI-00, 4541 frames: 80 loops with 2, 232 with 0, the same 4 of 5 revisits closed, ATE 0.101 vs 0.096 m"
     )
     max_accepted: int = Field(1, ge=1, le=100, description="stop verifying a query after this many accepted loops")
     max_drift_fraction: float = Field(
