@@ -125,9 +125,8 @@ class KissOdometry:
         return self._pending is not None
 
     def predict(self) -> Array:
-        """(4, 4) constant-velocity prediction of the next frame's ``T_world_lidar``."""
-        self.flush()
-        return np.asarray(self._kiss.last_pose @ self._kiss.last_delta, dtype=np.float64)
+        """(4, 4) constant-velocity prediction of the next frame's ``T_world_lidar`` (:meth:`prediction` of 1 step)."""
+        return self.prediction()
 
     def last_delta(self) -> Array:
         """(4, 4) motion of the latest committed frame ``T_prev_curr`` (the motion model)."""
