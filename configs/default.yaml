@@ -111,6 +111,7 @@ registration:
   min_fitness: 0.5
   min_structure_overlap: 0.4
   max_rmse_m: 0.3
+  max_plane_rmse_m: null
   min_translation_constraint: 0.02
   max_coarse_fine_translation_m: 2.0
   max_coarse_fine_rotation_deg: 5.0
@@ -211,7 +212,8 @@ loop_closure:
         structure_max_abs_normal_z: 0.7
       min_fitness: 0.5
       min_structure_overlap: 0.4
-      max_rmse_m: 0.35
+      max_rmse_m: null
+      max_plane_rmse_m: 0.16
       min_translation_constraint: 0.08
       max_coarse_fine_translation_m: 2.0
       max_coarse_fine_rotation_deg: 5.0

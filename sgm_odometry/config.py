@@ -147,7 +147,12 @@ class RegistrationConfig(_Strict):
     min_structure_overlap: float = Field(
         0.4, ge=0.0, le=1.0, description="accept: overlap of non-ground structure (both directions, min) at least this"
     )
-    max_rmse_m: float = Field(0.3, gt=0.0, description="accept: ICP inlier RMSE at most this")
+    max_rmse_m: float | None = Field(
+        0.3, gt=0.0, description="accept: ICP inlier RMSE (point to point) at most this (null: off)"
+    )
+    max_plane_rmse_m: float | None = Field(
+        None, gt=0.0, description="accept: ICP inlier RMSE point to plane (along target normals) at most this (null: off)"
+    )
     min_translation_constraint: float = Field(
         0.02, ge=0.0, le=0.34, description="accept: min eigenvalue of mean(n n^T) over ICP correspondences (0: off)"
     )
@@ -331,7 +336,11 @@ def _loop_registration_default() -> RegistrationConfig:
         fine=FineRegistrationConfig(voxel_sizes_m=[1.0, 0.5], overlap_distance_m=0.75),
         min_fitness=0.5,
         min_structure_overlap=0.4,
-        max_rmse_m=0.35,
+        # point-to-point RMSE at 0.5 m voxels is mostly sampling (true and false loops overlap at 0.35-0.38 m);
+        # point to plane separates them: true loops <= 0.125 m (sim KITTI-00) / 0.108 m (real 00 52/4501),
+        # wrong look-alike places >= 0.187 m
+        max_rmse_m=None,
+        max_plane_rmse_m=0.16,
         min_translation_constraint=0.08,
         min_coarse_inliers=8,
     )

@@ -528,6 +528,7 @@ def bench_pair(
         structure_overlap=m["structure_overlap"], translation_constraint=m["translation_constraint"],
         icp_fitness=m["overlap_source"], icp_inlier_rmse_m=m["inlier_rmse_m"], delta_translation_m=0.0,
         delta_rotation_deg=0.0, n_source_points=len(source.prepared), n_target_points=len(target.prepared),
+        plane_rmse_m=m["plane_rmse_m"],
     )
     acc, q, why = verdict(kf, None, reg)
     kiss_T = back(T_kiss_turned)

@@ -138,6 +138,7 @@ class GeometricVerifier:
             structure_overlap=fine.structure_overlap,
             translation_constraint=fine.translation_constraint,
             inlier_rmse_m=fine.inlier_rmse_m,
+            plane_rmse_m=fine.plane_rmse_m,
             icp_delta_translation_m=fine.delta_translation_m,
             icp_delta_rotation_deg=fine.delta_rotation_deg,
         )

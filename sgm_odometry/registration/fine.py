@@ -55,7 +55,8 @@ class FineResult:
     Attributes:
         T_target_source: (4, 4) float64 refined transform (source -> target).
         fitness: fraction of finest-stage source points with a target point within ``overlap_distance_m``.
-        inlier_rmse_m: RMS point distance over those overlapping source points [m] (inf when none).
+        inlier_rmse_m: RMS point distance over those overlapping source points [m] (inf when none). Dominated
+            by the voxel sampling (two independent 0.5 m voxelisations of one surface are ~0.3 m apart).
         overlap_source: same as ``fitness``.
         overlap_target: fraction of finest-stage target points with a source point within ``overlap_distance_m``.
         structure_overlap: min over both directions of the overlap of structure points (normals off the
@@ -70,6 +71,9 @@ class FineResult:
         n_source_points: finest-stage source points; n_target_points likewise.
         ok: False when a cloud was empty or ICP produced no correspondences (``reason`` says which).
         reason: None when ok.
+        plane_rmse_m: RMS point-to-plane distance over the overlapping source points [m] (along the target
+            normal; inf when none): how well surfaces coincide, independent of where the voxels sampled them.
+            Aligned KITTI scans give ~0.08-0.11 m at 0.5 m voxels, wrong alignments of look-alike places ~0.2.
     """
 
     T_target_source: Array
@@ -87,6 +91,7 @@ class FineResult:
     n_target_points: int
     ok: bool = True
     reason: str | None = None
+    plane_rmse_m: float = float("inf")
 
 
 def _nearest_rigid(T: Array) -> Array:
@@ -150,6 +155,7 @@ def overlap_measures(
             "overlap_target": 0.0,
             "structure_overlap": 0.0,
             "inlier_rmse_m": float("inf"),
+            "plane_rmse_m": float("inf"),
             "translation_constraint": 0.0,
         }
     src_in_tgt = source.fine_xyz_m @ T[:3, :3].T + T[:3, 3]
@@ -164,12 +170,15 @@ def overlap_measures(
     # point-to-plane constraint on translation: smallest eigenvalue of mean(n n^T) over the overlapping
     # correspondences (~0 in a corridor or on an open plane, where ICP can slide; ~0.2 in KITTI streets)
     n = target.fine_normals[j_s[hit_s]]
+    # point-to-plane residual along the target normal: surfaces coinciding, not the voxel sampling
+    r_plane = np.einsum("ij,ij->i", src_in_tgt[hit_s] - target.fine_xyz_m[j_s[hit_s]], n)
     t_con = float(np.linalg.eigvalsh(n.T @ n / n.shape[0])[0]) if n.shape[0] else 0.0
     return {
         "overlap_source": float(hit_s.mean()),
         "overlap_target": float(hit_t.mean()),
         "structure_overlap": min(so_s, so_t),
         "inlier_rmse_m": float(np.sqrt(np.mean(d_s[hit_s] ** 2))) if hit_s.any() else float("inf"),
+        "plane_rmse_m": float(np.sqrt(np.mean(r_plane**2))) if hit_s.any() else float("inf"),
         "translation_constraint": t_con,
     }
 
@@ -248,4 +257,5 @@ def refine_icp(
         n_target_points=len(tgt),
         ok=reason is None,
         reason=reason,
+        plane_rmse_m=m["plane_rmse_m"],
     )

@@ -6,7 +6,8 @@ frame. For the pair benchmark's ``T_i_j`` use source = j, target = i.
 The verdict (:attr:`PairResult.accepted`) is what odometry fallback and loop-closure verification rely on:
 ICP overlap of the whole scan (``min_fitness``), overlap of non-ground structure in both directions
 (``min_structure_overlap``; pairs that only share a road surface fail it), geometric constraint on translation
-(``min_translation_constraint``; corridors where ICP can slide fail it), ICP RMSE (``max_rmse_m``) and,
+(``min_translation_constraint``; corridors where ICP can slide fail it), ICP RMSE point to point (``max_rmse_m``) and point to plane
+(``max_plane_rmse_m``) and,
 when instances were used, enough RANSAC inliers and agreement between the coarse and the refined transform.
 """
 
@@ -72,8 +73,10 @@ def verdict(
             f"translation_constraint {fine.translation_constraint:.4f} < {config.min_translation_constraint} "
             "(degenerate geometry)"
         )
-    if not fine.inlier_rmse_m <= config.max_rmse_m:
+    if config.max_rmse_m is not None and not fine.inlier_rmse_m <= config.max_rmse_m:
         fails.append(f"rmse {fine.inlier_rmse_m:.3f} m > {config.max_rmse_m}")
+    if config.max_plane_rmse_m is not None and not fine.plane_rmse_m <= config.max_plane_rmse_m:
+        fails.append(f"plane rmse {fine.plane_rmse_m:.3f} m > {config.max_plane_rmse_m}")
     if coarse is not None:
         if coarse.n_inliers < config.min_coarse_inliers:
             fails.append(f"coarse inliers {coarse.n_inliers} < {config.min_coarse_inliers}")

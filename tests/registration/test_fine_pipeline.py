@@ -161,3 +161,38 @@ def test_icp_rejects_nonfinite_init_and_orthonormalises_init(scene):
     res = refine_icp(tgt, tgt, T)
     R = res.T_target_source[:3, :3]
     assert np.abs(R.T @ R - np.eye(3)).max() < 1e-12
+
+
+def test_plane_rmse_measures_surface_agreement_not_sampling(scene):
+    """Two independent samplings of the same surfaces: point-to-point RMSE is mostly sampling, point to plane
+    is small; the same scans 0.3 m off perpendicular to the street's walls raise point to plane."""
+    from sgm_odometry.registration.fine import overlap_measures
+
+    pts, _ = scene
+    cfg = RegistrationConfig().fine.model_copy(update={"voxel_sizes_m": [1.0, 0.5], "overlap_distance_m": 0.75})
+    tgt = prepare_cloud(observe(pts, P_TARGET, 40.0, 0.01, seed=1), cfg)
+    src = prepare_cloud(observe(pts, P_TARGET, 40.0, 0.01, seed=2), cfg)
+    aligned = overlap_measures(src, tgt, np.eye(4), cfg)
+    off = overlap_measures(src, tgt, se3(t=(0.0, 0.3, 0.0)), cfg)
+    assert aligned["plane_rmse_m"] < 0.5 * aligned["inlier_rmse_m"]
+    assert off["plane_rmse_m"] > aligned["plane_rmse_m"] + 0.05
+    res = refine_icp(src, tgt, se3(t=(0.0, 0.3, 0.0)), cfg)
+    assert res.plane_rmse_m == pytest.approx(overlap_measures(src, tgt, res.T_target_source, cfg)["plane_rmse_m"])
+    assert res.plane_rmse_m < off["plane_rmse_m"]
+
+
+def test_verdict_checks_plane_rmse_when_configured(scene):
+    from dataclasses import replace
+
+    from sgm_odometry.registration.pipeline import verdict
+
+    pts, _ = scene
+    tgt = observe(pts, P_TARGET, 40.0, 0.01, seed=1)
+    src = observe(pts, P_TARGET @ se3(t=(0.2, 0.0, 0.0)), 40.0, 0.01, seed=2)
+    res = refine_icp(src, tgt)
+    base = RegistrationConfig(max_rmse_m=None)
+    assert verdict(res, None, base)[0]
+    bad = replace(res, plane_rmse_m=0.3)
+    ok, _, why = verdict(bad, None, base.model_copy(update={"max_plane_rmse_m": 0.16}))
+    assert not ok and "plane rmse 0.300 m > 0.16" in why
+    assert verdict(bad, None, base)[0]  # off by default
