@@ -1,0 +1,86 @@
+"""Inference speed work must not change the matcher's results: outputs agree with those saved from the code
+before it (``make_inference_reference.py``, seeded inputs), with the shipped weights and with random ones."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tests.matching.make_inference_reference import (
+    BATCH_SIZES,
+    FACADE_CASES,
+    OUT,
+    batch_inputs,
+    facade_pair,
+    random_model,
+    weights_sha256,
+)
+
+ATOL_LOG_P = 1e-4  # on log assignments (the brief's tolerance)
+ATOL_PROB = 1e-5  # on probabilities
+
+
+@pytest.fixture(scope="module")
+def ref() -> dict[str, np.ndarray]:
+    if not OUT.is_file():
+        pytest.skip(f"{OUT} missing: run python -m tests.matching.make_inference_reference")
+    with np.load(OUT) as z:
+        return {k: z[k] for k in z.files}
+
+
+def _close_log(got: np.ndarray, want: np.ndarray) -> None:
+    assert got.shape == want.shape
+    fin = np.isfinite(want)
+    assert np.array_equal(np.isfinite(got), fin)  # padding stays -inf, nothing else does
+    np.testing.assert_allclose(got[fin], want[fin], rtol=0, atol=ATOL_LOG_P)
+
+
+@pytest.mark.parametrize("seed,n", FACADE_CASES)
+def test_facade_matches_reference_with_shipped_weights(ref: dict[str, np.ndarray], seed: int, n: int) -> None:
+    from sgm_odometry.config import config_from_dict
+    from sgm_odometry.matching.matcher import SHIPPED_WEIGHTS, make_matcher
+
+    if not SHIPPED_WEIGHTS.is_file() or weights_sha256(SHIPPED_WEIGHTS) != str(ref["weights_sha256"]):
+        pytest.skip("shipped weights differ from those of the reference: regenerate it (make_inference_reference)")
+    matcher = make_matcher(config_from_dict({}))
+    assert matcher is not None
+    p = facade_pair(seed, n)
+    want = ref[f"facade_{seed}_prob"].astype(np.float64)
+    for res in (
+        matcher.match_detailed(p.x, p.graph_x, p.y, p.graph_y),
+        # the streaming path: each scan encoded once, encodings reused
+        matcher.match_encoded_detailed(matcher.encode_scene(p.x, p.graph_x), matcher.encode_scene(p.y, p.graph_y)),
+    ):
+        assert res.assignment.shape == want.shape
+        np.testing.assert_allclose(res.assignment, want, rtol=0, atol=ATOL_PROB)
+        keep = want > 1e-3  # log assignment where it carries mass
+        np.testing.assert_allclose(np.log(res.assignment[keep]), np.log(want[keep]), rtol=0, atol=ATOL_LOG_P)
+        assert np.array_equal(res.matches.pairs, ref[f"facade_{seed}_pairs"])
+    assert len(ref[f"facade_{seed}_pairs"]) >= 5  # the reference has matches to agree on
+
+
+def test_padded_batch_forward_matches_reference(ref: dict[str, np.ndarray]) -> None:
+    bx, by = batch_inputs()
+    assert bx.max_instances != by.max_instances or len(set(BATCH_SIZES)) > 1  # padding is exercised
+    model = random_model().eval()
+    with torch.inference_mode():
+        _close_log(model(bx, by).numpy(), ref["eval_log_p"])
+        _close_log(model(bx, by, fast_sinkhorn=False).numpy(), ref["eval_log_p_logdomain"])
+
+
+def test_training_forward_matches_reference(ref: dict[str, np.ndarray]) -> None:
+    bx, by = batch_inputs()
+    model = random_model().train()
+    _close_log(model(bx, by).detach().numpy(), ref["train_log_p"])
+
+
+def test_reference_detects_a_change(ref: dict[str, np.ndarray]) -> None:
+    """The comparison can fail: a slightly different dustbin score moves the outputs beyond tolerance."""
+    bx, by = batch_inputs()
+    model = random_model().eval()
+    with torch.no_grad():
+        model.dustbin.add_(0.01)
+    with torch.inference_mode():
+        with pytest.raises(AssertionError):
+            _close_log(model(bx, by).numpy(), ref["eval_log_p"])
