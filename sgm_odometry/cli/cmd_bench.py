@@ -16,6 +16,7 @@ BENCHES: dict[str, str] = {
     "slam": "full pipeline vs kiss_icp_pipeline on the same data (issue 6)",
     "sim-realism": "simulated vs real SemanticKITTI scans side by side (issue 3)",
     "segmentation": "built-in segmenter: IoU on held-out sim and real frames, ms/scan, pipeline GT vs predicted labels (issue 8)",
+    "matcher": "DeepSGM inference ms per pair and per frame with the encoding cache, 50/100/200 instances (issue 5)",
 }
 
 
