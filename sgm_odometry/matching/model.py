@@ -248,13 +248,9 @@ def yaw_invariant_edge_input(centroids: Tensor, neighbors: Tensor, scale_m: floa
     return feats if valid is None else feats * valid
 
 
-def canonical_instance_points(points: Tensor, centroids: Tensor, frame: str) -> Tensor:
-    """Centre (B, L, K, 3) points on their instance centroid (B, L, 3); for ``pca_yaw`` also yaw them so
-    that the principal horizontal axis is +x (sign fixed by the third moment along it)."""
-    p = points - centroids[:, :, None, :]
-    if frame != "pca_yaw":
-        return p
-    x, y = p[..., 0], p[..., 1]
+def _pca_yaw_cos_sin(x: Tensor, y: Tensor) -> tuple[Tensor, Tensor]:
+    """cos / sin (B, L) of the yaw that puts the principal horizontal axis of centred points x, y (B, L, K)
+    on +x, sign fixed by the third moment along it."""
     sxx = (x * x).mean(-1)
     syy = (y * y).mean(-1)
     sxy = (x * y).mean(-1)
@@ -262,11 +258,37 @@ def canonical_instance_points(points: Tensor, centroids: Tensor, frame: str) -> 
     c, s = torch.cos(theta), torch.sin(theta)
     proj = x * c[..., None] + y * s[..., None]
     flip = (proj**3).mean(-1) < 0
-    c = torch.where(flip, -c, c)
-    s = torch.where(flip, -s, s)
+    return torch.where(flip, -c, c), torch.where(flip, -s, s)
+
+
+def canonical_instance_transform(p: Tensor, frame: str, scale_m: float) -> Tensor:
+    """(B, L, 3, 3) linear map A with A p_k = :func:`canonical_instance_points` / ``scale_m`` for points p
+    (B, L, K, 3) already centred on their centroid (the rotation as a matrix, for folding into a layer)."""
+    bsz, length = p.shape[:2]
+    a = p.new_zeros(bsz, length, 3, 3)
+    if frame != "pca_yaw":
+        a[..., 0, 0] = a[..., 1, 1] = 1.0
+    else:
+        c, s = _pca_yaw_cos_sin(p[..., 0], p[..., 1])
+        a[..., 0, 0], a[..., 0, 1], a[..., 1, 0], a[..., 1, 1] = c, s, -s, c
+    a[..., 2, 2] = 1.0
+    return a.div_(scale_m)
+
+
+def canonical_instance_points(points: Tensor, centroids: Tensor, frame: str) -> Tensor:
+    """Centre (B, L, K, 3) points on their instance centroid (B, L, 3); for ``pca_yaw`` also yaw them so
+    that the principal horizontal axis is +x (sign fixed by the third moment along it)."""
+    p = points - centroids[:, :, None, :]
+    if frame != "pca_yaw":
+        return p
+    x, y = p[..., 0], p[..., 1]
+    c, s = _pca_yaw_cos_sin(x, y)
     xr = x * c[..., None] + y * s[..., None]
     yr = -x * s[..., None] + y * c[..., None]
     return torch.stack([xr, yr, p[..., 2]], -1)
+
+
+_LOG2_E = 1.0 / math.log(2.0)
 
 
 def distance_embedding(centroids: Tensor, dim: int, max_m: float) -> Tensor:
@@ -281,7 +303,9 @@ def distance_embedding(centroids: Tensor, dim: int, max_m: float) -> Tensor:
     # exponents below -30 (values < 1e-13) are clamped: exp would return subnormal floats, which are slow
     if torch.is_grad_enabled():
         return torch.exp((-0.5 * e * e).clamp_min(-30.0))
-    return e.square_().mul_(-0.5).clamp_min_(-30.0).exp_()
+    # inference: exp(x) = 2^(x log2 e); torch's float32 exp2 is ~4x faster than its exp on CPU (same values
+    # to a few ulp: the one extra rounding of x log2 e is < 2e-6 relative at the clamp)
+    return e.square_().mul_(-0.5 * _LOG2_E).clamp_min_(-30.0 * _LOG2_E).exp2_()
 
 
 class PointMLP(nn.Module):
@@ -310,19 +334,37 @@ class PointMLP(nn.Module):
         # bias and ReLU run after pooling; instances go in chunks of ~POINTS_PER_CHUNK points so that the
         # activations stay in cache (the full (B*L*K, C) tensors are tens of MB)
         bsz, length, k, c = pts.shape
+        return self.pooled_eval(pts.reshape(bsz * length, k, c)).view(bsz, length, -1)
+
+    def pooled_eval(self, flat: Tensor, input_map: Tensor | None = None) -> Tensor:
+        """Eval mode: (N, K, C) point sets -> (N, dims[-1]) pooled features; with ``input_map`` (N, C, C) the
+        MLP sees M_n p instead of p for each set n, folded into a per-set first layer (W M_n)."""
+        n_all, k, c = flat.shape
         folded = [layer.folded() for layer in self.layers]
-        flat = pts.reshape(bsz * length, k, c)
+        first_t: Tensor | None = None
+        if input_map is not None:
+            w0, _ = folded[0]
+            first_t = torch.matmul(input_map.transpose(1, 2), w0.t())  # (N, C, C1) = (W M_n)^T
         step = max(1, self.POINTS_PER_CHUNK // k)
         outs = []
-        for i in range(0, flat.shape[0], step):
+        for i in range(0, n_all, step):
             part = flat[i : i + step]
             n = part.shape[0]
-            h = part.reshape(n * k, c)
-            for w, b in folded[:-1]:
+            rest = folded
+            if first_t is None:
+                h = part.reshape(n * k, c)
+            else:
+                w_t = first_t[i : i + step]
+                if len(folded) == 1:  # the first layer is the pooled one
+                    outs.append(torch.bmm(part, w_t).amax(1).add_(folded[0][1]).relu_())
+                    continue
+                h = torch.baddbmm(folded[0][1], part, w_t).relu_().view(n * k, -1)
+                rest = folded[1:]
+            for w, b in rest[:-1]:
                 h = torch.addmm(b, h, w.t()).relu_()
-            w, b = folded[-1]
+            w, b = rest[-1]
             outs.append(torch.mm(h, w.t()).view(n, k, -1).amax(1).add_(b).relu_())
-        return torch.cat(outs, 0).view(bsz, length, -1)
+        return torch.cat(outs, 0)
 
 
 class ShapeBranch(nn.Module):
@@ -347,6 +389,8 @@ class ShapeBranch(nn.Module):
             step = k / self.cfg.shape_points
             idx = (torch.arange(self.cfg.shape_points, device=points.device) * step).long()
             points = points[:, :, idx]
+        if not self.training:
+            return self._forward_eval(points, centroids, node_mask)
         p = canonical_instance_points(points, centroids, self.cfg.shape_frame) / self.cfg.shape_scale_m
         if self.tnet is not None:
             t = self.tnet_head(self.tnet(p, node_mask))  # (B, L, 9)
@@ -354,6 +398,21 @@ class ShapeBranch(nn.Module):
             # p~^T = H p^T, written out (a batched 3x3 matmul per instance is slow on CPU)
             p = p[..., 0:1] * h_mat[:, :, None, :, 0] + p[..., 1:2] * h_mat[:, :, None, :, 1] + p[..., 2:3] * h_mat[:, :, None, :, 2]
         out = self.head(self.mlp(p, node_mask))
+        return out.masked_fill(~node_mask[..., None], 0.0)
+
+    def _forward_eval(self, points: Tensor, centroids: Tensor, node_mask: Tensor) -> Tensor:
+        """Eval mode, the same function as training mode's: the canonical rotation / scale A and the T-Net's
+        3x3 map H are folded into per-instance first layers (W A, W H A) instead of transforming every point."""
+        bsz, length, k, _ = points.shape
+        pc = (points - centroids[:, :, None, :]).reshape(bsz * length, k, 3)
+        a = canonical_instance_transform(pc.view(bsz, length, k, 3), self.cfg.shape_frame, self.cfg.shape_scale_m)
+        m = a.view(bsz * length, 3, 3)
+        if self.tnet is not None:
+            t = self.tnet_head(self.tnet.pooled_eval(pc, m))  # (B*L, 9)
+            m = torch.matmul(t.view(-1, 3, 3) + torch.eye(3, dtype=pc.dtype, device=pc.device), m)
+        out = self.head(self.mlp.pooled_eval(pc, m)).view(bsz, length, -1)
+        if bool(node_mask.all()):
+            return out
         return out.masked_fill(~node_mask[..., None], 0.0)
 
 
@@ -532,6 +591,8 @@ class DeepSGM(nn.Module):
         kinds = [k for k in self.kinds if k in self.self_attention]
         if not kinds:
             return enc
+        if self._stackable(self.self_attention) and bool(mask.all()):
+            return self._stacked_self_attention(enc, batch.centroids_m)
         layers = [self.self_attention[k] for k in kinds]
         q = [layer.project_query(enc[k]) for k, layer in zip(kinds, layers)]
         geo_bias: list[Tensor | None] = [None] * len(kinds)
@@ -580,6 +641,8 @@ class DeepSGM(nn.Module):
         cross-attention, their cross-attention query ``kind:q`` and key / value ``kind:k``, ``kind:v``
         (B, h, L, dh): everything of the network that depends on one scene alone."""
         enc = self.encode_scenes(batch)
+        if self._stackable(self.cross_attention) and bool(batch.mask.all()):
+            return self._stacked_cross_cache(enc)
         for kind in self.kinds:
             if kind in self.cross_attention:
                 layer = self.cross_attention[kind]
@@ -590,6 +653,8 @@ class DeepSGM(nn.Module):
     def cached_features(self, cx: dict[str, Tensor], mask_x: Tensor, cy: dict[str, Tensor], mask_y: Tensor) -> tuple[Tensor, Tensor]:
         """Final features F_X (B, M, D), F_Y (B, N, D) from two :meth:`scene_cache` results (same B); the same
         as :meth:`cross_features` on their features, without padding X and Y to one length."""
+        if "stack:q" in cx and "stack:q" in cy and not self.training and bool(mask_x.all()) and bool(mask_y.all()):
+            return self._stacked_cross_features(cx, cy)
         fx, fy = [], []
         for kind in self.kinds:
             a, b = cx[kind], cy[kind]
@@ -600,6 +665,118 @@ class DeepSGM(nn.Module):
             fx.append(a)
             fy.append(b)
         return torch.cat(fx, -1), torch.cat(fy, -1)
+
+    # -- inference fast path: the attention layers of all kinds as one stacked (kinds, ...) computation --------
+    #
+    # Same arithmetic as AttentionLayer per kind (projections, SDPA, residual, LayerNorm), but the kinds run as
+    # one batch: one baddbmm per projection and one SDPA call instead of one each per kind. Only in eval mode,
+    # with residual attention without FFN, an attention layer for every kind and no padding; otherwise the
+    # per-kind code runs.
+
+    def _stackable(self, layers: nn.ModuleDict) -> bool:
+        return (not self.training and self.cfg.attention_residual and not self.cfg.attention_ffn
+                and len(layers) == len(self.kinds) and all(k in layers for k in self.kinds))
+
+    def _stacked_params(self, which: str) -> dict[str, Tensor]:
+        """Weights of the ``which`` (self / cross) attention layers of all kinds stacked along a leading
+        kinds axis, input projections [q | k | v] transposed for baddbmm: w_in (K, d, 3d), b_in (K, 1, 3d),
+        w_out (K, d, d), b_out / gamma / beta (K, 1, d), geo (K, h, dh, G) / sqrt(dh) or absent.
+        Cached until a parameter changes (version counters and storage, as :meth:`LinearBNAct.folded`)."""
+        layers = [(self.self_attention if which == "self" else self.cross_attention)[k] for k in self.kinds]
+        params = [t for layer in layers for t in layer.parameters()]
+        try:
+            key: tuple | None = tuple((t._version, t.data_ptr(), t.dtype, t.device) for t in params)  # type: ignore[union-attr]
+        except RuntimeError:  # inference tensors have no version counter: do not cache
+            key = None
+        cache = self.__dict__.setdefault("_stack_cache", {})
+        hit = cache.get(which)
+        if key is not None and hit is not None and hit[0] == key:
+            return hit[1]
+        out = {
+            "w_in": torch.stack([torch.cat([la.q.weight, la.kv.weight], 0).t() for la in layers]),
+            "b_in": torch.stack([torch.cat([la.q.bias, la.kv.bias], 0) for la in layers])[:, None, :],
+            "w_out": torch.stack([la.proj.weight.t() for la in layers]),
+            "b_out": torch.stack([la.proj.bias for la in layers])[:, None, :],
+            "gamma": torch.stack([la.norm1.weight for la in layers])[:, None, :],
+            "beta": torch.stack([la.norm1.bias for la in layers])[:, None, :],
+        }
+        if layers[0].geo is not None:
+            dh = self.dim // layers[0].heads
+            out["geo"] = torch.stack([la.geo for la in layers]) / math.sqrt(dh)  # type: ignore[misc]
+        if key is not None:
+            cache[which] = (key, out)
+        return out
+
+    def _stacked_out(self, p: dict[str, Tensor], x: Tensor, msg: Tensor, eps: float) -> Tensor:
+        """LayerNorm(x + proj(msg)) per kind for x, msg (K, R, d)."""
+        y = torch.baddbmm(p["b_out"], msg, p["w_out"]).add_(x)
+        return torch.addcmul(p["beta"], F.layer_norm(y, (y.shape[-1],), None, None, eps), p["gamma"])
+
+    def _stacked_self_attention(self, enc: dict[str, Tensor], centroids_m: Tensor) -> dict[str, Tensor]:
+        """Self-attention of every kind of B unpadded scenes; returns enc with each kind replaced by its
+        output (views into one (K, B, L, d) tensor, kept under ``stack:feat``)."""
+        p = self._stacked_params("self")
+        kn = len(self.kinds)
+        layer0 = self.self_attention[self.kinds[0]]
+        h = layer0.heads
+        x = torch.stack([enc[k] for k in self.kinds])  # (K, B, L, d)
+        _, bsz, length, d = x.shape
+        dh = d // h
+        qkv = torch.baddbmm(p["b_in"], x.view(kn, bsz * length, d), p["w_in"]).view(kn, bsz, length, 3, h, dh)
+        q, k, v = (qkv[:, :, :, i].permute(0, 1, 3, 2, 4).reshape(kn * bsz, h, length, dh) for i in range(3))
+        bias: Tensor | None = None
+        if "geo" in p:
+            geo = distance_embedding(centroids_m, self.geo_dim, self.cfg.distance_embedding_max_m)  # (B, L, G, S)
+            qg = torch.einsum("kbhld,khdg->blkhg", q.view(kn, bsz, h, length, dh), p["geo"])
+            # as one bmm over the B*L rows (torch.matmul on the 4-D operands is about twice as slow on CPU)
+            g = torch.bmm(qg.reshape(bsz * length, kn * h, -1), geo.view(bsz * length, self.geo_dim, length))
+            bias = g.view(bsz, length, kn, h, length).permute(2, 0, 3, 1, 4).reshape(kn * bsz, h, length, length)
+        msg = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)  # (K*B, h, L, dh)
+        msg = msg.transpose(1, 2).reshape(kn, bsz * length, d)
+        out = self._stacked_out(p, x.view(kn, bsz * length, d), msg, layer0.norm1.eps).view(kn, bsz, length, d)
+        res = dict(enc)
+        res["stack:feat"] = out
+        for i, kind in enumerate(self.kinds):
+            res[kind] = out[i]
+        return res
+
+    def _stacked_cross_cache(self, enc: dict[str, Tensor]) -> dict[str, Tensor]:
+        """:meth:`scene_cache` entries of the stacked path: cross-attention q, k, v of every kind as
+        (K*B, h, L, dh) under ``stack:q`` / ``stack:k`` / ``stack:v`` (per-kind views as ``kind:q`` ...)."""
+        p = self._stacked_params("cross")
+        kn = len(self.kinds)
+        h = self.cross_attention[self.kinds[0]].heads
+        x = enc.get("stack:feat")
+        if x is None:
+            x = torch.stack([enc[k] for k in self.kinds])
+        _, bsz, length, d = x.shape
+        dh = d // h
+        qkv = torch.baddbmm(p["b_in"], x.reshape(kn, bsz * length, d), p["w_in"]).view(kn, bsz, length, 3, h, dh)
+        q, k, v = (qkv[:, :, :, i].permute(0, 1, 3, 2, 4).reshape(kn * bsz, h, length, dh) for i in range(3))
+        out = dict(enc)
+        out["stack:feat"], out["stack:q"], out["stack:k"], out["stack:v"] = x, q, k, v
+        for i, kind in enumerate(self.kinds):
+            sl = slice(i * bsz, (i + 1) * bsz)
+            out[kind] = x[i]
+            out[f"{kind}:q"], out[f"{kind}:k"], out[f"{kind}:v"] = q[sl], k[sl], v[sl]
+        return out
+
+    def _stacked_cross_features(self, cx: dict[str, Tensor], cy: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """Cross-attention of two stacked scene caches (same B, no padding) -> F_X (B, M, D), F_Y (B, N, D)."""
+        p = self._stacked_params("cross")
+        kn = len(self.kinds)
+        eps = self.cross_attention[self.kinds[0]].norm1.eps
+        xf, yf = cx["stack:feat"], cy["stack:feat"]  # (K, B, M, d), (K, B, N, d)
+        _, bsz, m, d = xf.shape
+        n = yf.shape[2]
+        mx = F.scaled_dot_product_attention(cx["stack:q"], cy["stack:k"], cy["stack:v"])  # (K*B, h, M, dh)
+        my = F.scaled_dot_product_attention(cy["stack:q"], cx["stack:k"], cx["stack:v"])
+        msg = torch.cat([mx.transpose(1, 2).reshape(kn, bsz * m, d), my.transpose(1, 2).reshape(kn, bsz * n, d)], 1)
+        x = torch.cat([xf.reshape(kn, bsz * m, d), yf.reshape(kn, bsz * n, d)], 1)
+        out = self._stacked_out(p, x, msg, eps)  # (K, B*(M+N), d)
+        ox = out[:, : bsz * m].reshape(kn, bsz, m, d).permute(1, 2, 0, 3).reshape(bsz, m, kn * d)
+        oy = out[:, bsz * m :].reshape(kn, bsz, n, d).permute(1, 2, 0, 3).reshape(bsz, n, kn * d)
+        return ox, oy
 
     def scores(self, fx: Tensor, fy: Tensor) -> Tensor:
         """Affinity A = F_X W F_Y^T / sqrt(D), (B, M, N)."""

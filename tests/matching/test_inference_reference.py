@@ -18,7 +18,7 @@ from tests.matching.make_inference_reference import (
 )
 
 ATOL_LOG_P = 1e-4  # on log assignments (the brief's tolerance)
-ATOL_PROB = 1e-5  # on probabilities
+ATOL_PROB = 1e-5  # on probabilities (plus a relative 1e-5: the dustbin corner holds ~min(M, N))
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +53,7 @@ def test_facade_matches_reference_with_shipped_weights(ref: dict[str, np.ndarray
         matcher.match_encoded_detailed(matcher.encode_scene(p.x, p.graph_x), matcher.encode_scene(p.y, p.graph_y)),
     ):
         assert res.assignment.shape == want.shape
-        np.testing.assert_allclose(res.assignment, want, rtol=0, atol=ATOL_PROB)
+        np.testing.assert_allclose(res.assignment, want, rtol=ATOL_PROB, atol=ATOL_PROB)
         keep = want > 1e-3  # log assignment where it carries mass
         np.testing.assert_allclose(np.log(res.assignment[keep]), np.log(want[keep]), rtol=0, atol=ATOL_LOG_P)
         assert np.array_equal(res.matches.pairs, ref[f"facade_{seed}_pairs"])
