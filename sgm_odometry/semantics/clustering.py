@@ -22,8 +22,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 # Key layout (int64, non-negative): class (5 bits) | ix (19 bits) | iy (19 bits) | iz (19 bits).
 _AXIS_BITS = 19
@@ -50,20 +48,24 @@ def voxel_keys(
         class_idx: (N,) class index per point, 0 <= c < MAX_CLASSES.
         voxel_m: (C,) voxel edge [m] per class.
     """
-    size = np.asarray(voxel_m, dtype=np.float32)[class_idx]
-    v = np.floor(np.asarray(xyz, dtype=np.float32) / size[:, None])
-    if v.size and float(np.abs(v).max()) <= MAX_VOXEL_INDEX:  # fast path: nothing overflows
-        valid = np.ones(v.shape[0], dtype=bool)
-    else:
-        valid = np.all(np.abs(v) <= MAX_VOXEL_INDEX, axis=1)  # NaN rows are invalid too
-        v[~valid] = -_AXIS_OFFSET
-    vi = v.astype(np.int64)
-    vi += _AXIS_OFFSET
-    keys = np.asarray(class_idx, dtype=np.int64) << (3 * _AXIS_BITS)
-    keys |= vi[:, 0] << (2 * _AXIS_BITS)
-    keys |= vi[:, 1] << _AXIS_BITS
-    keys |= vi[:, 2]
+    keys, valid, _ = _voxel_keys(xyz, class_idx, voxel_m)
     return keys, valid
+
+
+def _voxel_keys(
+    xyz: NDArray[np.floating], class_idx: NDArray[np.integer], voxel_m: NDArray[np.floating]
+) -> tuple[NDArray[np.int64], NDArray[np.bool_], bool]:
+    """:func:`voxel_keys` plus whether every point is valid (one compiled pass over the points)."""
+    from sgm_odometry.semantics import _kernels
+
+    xyz = np.asarray(xyz)
+    if xyz.dtype not in (np.float32, np.float64):
+        xyz = xyz.astype(np.float32)
+    cls = np.asarray(class_idx)
+    if cls.dtype != np.int64:
+        cls = cls.astype(np.int64)
+    size = np.asarray(voxel_m, dtype=np.float32)
+    return _kernels.cell_keys(xyz, cls, size, _AXIS_BITS, _AXIS_OFFSET, MAX_VOXEL_INDEX)
 
 
 def unique_inverse_runs(
@@ -78,16 +80,16 @@ def unique_inverse_runs(
         (V,) sorted unique keys, (V,) int64 index of the first point with each key, and (N,) int64 index of
         each point's key in the unique keys.
     """
+    from sgm_odometry.semantics import _kernels
+
+    keys = np.asarray(keys, dtype=np.int64)
     n = int(keys.shape[0])
     if n == 0:
         return keys[:0].copy(), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    head = np.empty(n, dtype=bool)
-    head[0] = True
-    np.not_equal(keys[1:], keys[:-1], out=head[1:])
-    starts = np.flatnonzero(head)
+    starts = _kernels.run_starts(keys)
     uniq, first_run, inv_runs = np.unique(keys[starts], return_index=True, return_inverse=True)
-    lengths = np.diff(np.append(starts, n))
-    return uniq, starts[first_run], np.repeat(inv_runs.reshape(-1).astype(np.int64, copy=False), lengths)
+    inv = _kernels.expand_runs(inv_runs.reshape(-1).astype(np.int64, copy=False), starts, n)
+    return uniq, starts[first_run], inv
 
 
 def voxel_components(sorted_unique_keys: NDArray[np.int64]) -> NDArray[np.int64]:
@@ -108,11 +110,11 @@ def voxel_components(sorted_unique_keys: NDArray[np.int64]) -> NDArray[np.int64]
     pos = np.searchsorted(keys, query)
     np.minimum(pos, n - 1, out=pos)
     hit = keys[pos] == query
+    from sgm_odometry.semantics import _kernels
+
     rows = np.tile(np.arange(n, dtype=np.int64), _OFFSET_KEYS.shape[0])[hit]
     cols = pos[hit]
-    graph = coo_matrix((np.ones(rows.shape[0], dtype=np.int8), (rows, cols)), shape=(n, n)).tocsr()
-    _, labels = connected_components(graph, directed=False)
-    return labels.astype(np.int64, copy=False)
+    return _kernels.components(n, np.stack([rows, cols], axis=1))
 
 
 def radius_components(
@@ -121,23 +123,95 @@ def radius_components(
     """Cluster labels (N,), validity (N,) and cell representatives (V,) by the ``radius`` method."""
     from scipy.spatial import cKDTree
 
+    from sgm_odometry.semantics import _kernels
+
     cls = np.asarray(class_idx, dtype=np.int64)
     tol = np.asarray(tolerance_m, dtype=np.float32)
     # cells of tol/2: voxel_keys divides by the voxel size, so pass tol/2 and scale only the V representatives
-    keys, valid = voxel_keys(xyz, cls, tol * np.float32(0.5))
+    keys, valid, all_valid = _voxel_keys(xyz, cls, tol * np.float32(0.5))
     uniq, first, inv = unique_inverse_runs(keys)
     inv_tol = 1.0 / tol.astype(np.float64)
     reps = np.take(xyz, first, axis=0).astype(np.float64) * inv_tol[cls[first]][:, None]  # tolerance = 1 in these units
     rep_cls = uniq >> (3 * _AXIS_BITS)
-    if not valid.all():
+    if not all_valid:
         reps[~valid[first]] = -1e15  # the overflow cell: far from everything (its points get -1)
     # Separate the classes in space so that one tree serves all (scaled coordinates are bounded by the key range).
     reps[:, 0] += rep_cls.astype(np.float64) * (4.0 * (MAX_VOXEL_INDEX + 2) * 0.5)
     pairs = cKDTree(reps, balanced_tree=False).query_pairs(1.0, output_type="ndarray")  # unbalanced: 2x faster build
-    v = int(uniq.shape[0])
-    graph = coo_matrix((np.ones(pairs.shape[0], dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(v, v)).tocsr()
-    _, labels = connected_components(graph, directed=False)
-    return labels.astype(np.int64, copy=False)[inv], valid, first
+    labels = _kernels.components(int(uniq.shape[0]), pairs.astype(np.int64, copy=False))
+    return labels[inv], valid, first
+
+
+def _unique_index_inverse(keys: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """``np.unique(keys, return_index=True, return_inverse=True)``, by one plain sort of compacted keys."""
+    from sgm_odometry.semantics import _kernels
+
+    comp, ok = _kernels.compact_keys(keys, _AXIS_BITS)
+    if not ok:
+        uniq, first, inv = np.unique(keys, return_index=True, return_inverse=True)
+        return uniq, first, inv.reshape(-1)
+    comp.sort()
+    index_mask = (1 << max(1, (int(keys.shape[0]) - 1).bit_length())) - 1
+    return _kernels.decode_sorted(comp, keys, np.int64(index_mask))
+
+
+def components_from_keys(
+    keys: NDArray[np.int64],
+    valid: NDArray[np.bool_],
+    all_valid: bool,
+    xyz: NDArray[np.floating],
+    rows: NDArray[np.int64] | None,
+    class_idx: NDArray[np.int64],
+    tolerance_m: NDArray[np.floating],
+    method: str,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
+    """Clusters of points from their cell keys (cells of tol/2 for ``radius``, tol for ``voxel``).
+
+    Args:
+        keys, valid, all_valid: (N,) cell keys and validity of the points (:func:`voxel_keys`).
+        xyz: coordinates; point i is ``xyz[rows[i], :3]`` (``xyz[i, :3]`` when ``rows`` is None).
+        class_idx: (N,) int64 class index per point.
+        tolerance_m: (C,) tolerance [m] per class.
+        method: ``radius`` or ``voxel``.
+
+    Returns:
+        (N,) int64 labels (-1 for invalid points), (V,) int64 first point of each occupied cell (cell
+        representatives, in sorted-key order) and the number of clusters.
+    """
+    from sgm_odometry.semantics import _kernels
+
+    n = int(keys.shape[0])
+    if n == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), 0
+    # unique_inverse_runs, with the per-point expansion done once on the component labels
+    starts = _kernels.run_starts(keys)
+    uniq, first_run, inv_runs = _unique_index_inverse(keys[starts])
+    first = starts[first_run]
+    if method == "voxel":
+        comp = voxel_components(uniq)
+    else:
+        from scipy.spatial import cKDTree
+
+        tol = np.asarray(tolerance_m, dtype=np.float32)
+        inv_tol = 1.0 / tol.astype(np.float64)
+        src_rows = first if rows is None else rows[first]
+        rep_cls = uniq >> (3 * _AXIS_BITS)
+        # float64(x) / tol per axis (tolerance = 1 in these units); classes separated along x so that one
+        # tree serves all (scaled coordinates are bounded by the key range)
+        reps = _kernels.scaled_reps(
+            np.asarray(xyz), src_rows, class_idx[first], inv_tol, rep_cls, 4.0 * (MAX_VOXEL_INDEX + 2) * 0.5
+        )
+        if not all_valid:  # the overflow cell: far from everything (its points get -1)
+            bad = ~valid[first]
+            reps[bad] = -1e15
+            reps[bad, 0] += rep_cls[bad].astype(np.float64) * (4.0 * (MAX_VOXEL_INDEX + 2) * 0.5)
+        pairs = cKDTree(reps, balanced_tree=False).query_pairs(1.0, output_type="ndarray")  # unbalanced: 2x faster build
+        comp = _kernels.components(int(uniq.shape[0]), pairs.astype(np.int64, copy=False))
+    n_clusters = int(comp.max()) + 1 if comp.size else 0
+    labels = _kernels.expand_runs(comp[inv_runs.reshape(-1)], starts, n)
+    if not all_valid:
+        labels[~valid] = -1
+    return labels, first, n_clusters
 
 
 def cluster_points(

@@ -22,6 +22,7 @@ def segment_fps(
     k: int,
     max_candidates: int = 512,
     n_preferred: NDArray[np.integer] | None = None,
+    rows: NDArray[np.integer] | None = None,
 ) -> NDArray[np.float32]:
     """K points per segment of ``points`` by farthest point sampling.
 
@@ -32,11 +33,15 @@ def segment_fps(
         k: number of samples per segment.
         max_candidates: at most this many points of a segment enter FPS (>= k).
         n_preferred: (M,) number of leading points of each segment to take as candidates first (default 0).
+        rows: optional (P,) row of ``points`` for each grouped position: segment i is then
+            ``points[rows[starts[i]:starts[i]+counts[i]]]`` (saves gathering all points first). Only the
+            first three columns of ``points`` are used.
 
     Returns:
         (M, k, 3) float32 sampled points (same frame as ``points``). Deterministic.
     """
-    pts = np.asarray(points, dtype=np.float32)
+    pts = np.asarray(points, dtype=np.float32)  # (P, >=3): rows are gathered whole, then cut to x, y, z
+    pos = None if rows is None else np.asarray(rows, dtype=np.int64)
     starts = np.asarray(starts, dtype=np.int64)
     counts = np.asarray(counts, dtype=np.int64)
     m = int(starts.shape[0])
@@ -51,7 +56,7 @@ def segment_fps(
     if small.any():
         s, c = starts[small], counts[small]
         idx = s[:, None] + (np.arange(k, dtype=np.int64)[None, :] % c[:, None])
-        out[small] = np.take(pts, idx, axis=0)
+        out[small] = np.take(pts, idx if pos is None else pos[idx], axis=0)[..., :3]
     big = np.flatnonzero(~small)
     if big.size == 0:
         return out
@@ -61,7 +66,6 @@ def segment_fps(
     pref = np.minimum(pref, c)
     n_cand = np.minimum(c, cap)
     width = int(n_cand.max())
-    j = np.arange(width, dtype=np.int64)[None, :]
     # Slots j < min(pref, cap): preferred points (strided when there are more than cap); the other slots: an
     # even stride through the non-preferred points. Padding (j >= n_cand) repeats candidate 0 (distance 0 once
     # chosen: it never displaces a real point).
@@ -69,15 +73,15 @@ def segment_fps(
     n_rest = n_cand - n_pref
     step_pref = pref / np.maximum(n_pref, 1)
     step_rest = (c - pref) / np.maximum(n_rest, 1)
-    local = np.where(
-        j < n_pref[:, None],
-        np.floor(j * step_pref[:, None]),
-        pref[:, None] + np.floor((j - n_pref[:, None]) * step_rest[:, None]),
-    ).astype(np.int64)
-    local = np.where(j < n_cand[:, None], local, 0)
-    c3 = np.ascontiguousarray(np.take(pts, s[:, None] + local, axis=0).transpose(2, 0, 1))  # (3, B, W) candidates
+    from sgm_odometry.semantics import _kernels
+
+    if pos is None:
+        pos = np.arange(pts.shape[0], dtype=np.int64)
+    # (3, B, W) candidates: slot j of segment b is point floor(j * step_pref) (j < n_pref), else
+    # pref + floor((j - n_pref) * step_rest) (j < n_cand), else 0
+    c3 = _kernels.fps_candidates(pts, pos, s, pref, n_pref, n_cand, step_pref, step_rest, width)
     b = big.size
-    rows = np.arange(b)
+    brow = np.arange(b)
 
     # Start from the candidate farthest from the segment's candidate centroid (deterministic, well spread).
     centroid = (c3.sum(2) - (width - n_cand) * c3[:, :, 0]) / n_cand  # (3, B); padding = candidate 0
@@ -85,16 +89,10 @@ def segment_fps(
     sel = np.empty((b, k), dtype=np.int64)
     sel[:, 0] = d0.argmax(1)
 
-    mind = np.full((b, width), np.inf, dtype=np.float32)  # squared distance to the nearest selected point
-    buf = np.empty((3, b, width), dtype=np.float32)
-    d = np.empty((b, width), dtype=np.float32)
-    for i in range(1, k):
-        last = c3[:, rows, sel[:, i - 1]]  # (3, B)
-        np.subtract(c3, last[:, :, None], out=buf)
-        np.multiply(buf, buf, out=buf)
-        np.add(buf[0], buf[1], out=d)
-        np.add(d, buf[2], out=d)
-        np.minimum(mind, d, out=mind)
-        sel[:, i] = mind.argmax(1)
-    out[big] = c3[:, rows[:, None], sel].transpose(1, 2, 0)
+    if not np.isfinite(c3).all():
+        raise ValueError("segment_fps: points must be finite (filter NaN/inf rows first)")
+    # Steps 1..k-1 compiled: the same float32 arithmetic and first-argmax as the vectorised numpy steps
+    # (mind = min(mind, |c - last|^2) over the (B, W) candidates; padding never wins an argmax).
+    _kernels.fps_steps(c3, n_cand, sel)
+    out[big] = c3[:, brow[:, None], sel].transpose(1, 2, 0)
     return out

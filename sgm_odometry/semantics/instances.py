@@ -10,7 +10,13 @@ from numpy.typing import NDArray
 
 from sgm_odometry.config import SemanticsConfig
 from sgm_odometry.errors import ConfigError, DataError
-from sgm_odometry.semantics.clustering import MAX_CLASSES, MAX_VOXEL_INDEX, cluster_points
+from sgm_odometry.semantics.clustering import (
+    _AXIS_BITS,
+    _AXIS_OFFSET,
+    MAX_CLASSES,
+    MAX_VOXEL_INDEX,
+    components_from_keys,
+)
 from sgm_odometry.semantics.fps import segment_fps
 from sgm_odometry.semantics.labels import raw_to_class_lut
 from sgm_odometry.types import Instances, Scan
@@ -76,60 +82,57 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
     if n_all == 0:
         return empty
 
-    pts4 = scan.points
-    sem = scan.semantic_raw if scan.semantic_raw.dtype == np.uint16 else np.asarray(scan.semantic_raw, np.int64) & 0xFFFF
-    cls_all = raw_to_class_lut(names)[sem]
-    x, y, z = pts4[:, 0], pts4[:, 1], pts4[:, 2]
-    with np.errstate(over="ignore", invalid="ignore"):  # huge/NaN/inf rows compare False below: left out
-        r2 = x * x + y * y + z * z
-        keep = (cls_all >= 0) & (r2 <= np.float32(config.max_range_m) ** 2)
-    kept_idx = np.flatnonzero(keep)
+    from sgm_odometry.semantics import _kernels
+
+    pts4 = scan.points if scan.points.dtype == np.float32 else scan.points.astype(np.float32)  # contract: float32
+    raw = scan.semantic_raw
+    sem = raw if raw.dtype == np.uint16 else (np.asarray(raw, np.int64) & 0xFFFF).astype(np.uint16)
+    method = config.cluster_method
+    cell_m = tol * np.float32(0.5) if method == "radius" else tol
+    with np.errstate(over="ignore", invalid="ignore"):  # huge/NaN/inf rows fail the range test: left out
+        r2_max = np.float32(config.max_range_m) ** 2
+    # One pass: class LUT, range test (float32 x*x + y*y + z*z), cell keys of the kept points.
+    kept_idx, cls, keys, valid, all_valid = _kernels.select_keys(
+        pts4, sem, raw_to_class_lut(names), r2_max, cell_m, _AXIS_BITS, _AXIS_OFFSET, MAX_VOXEL_INDEX
+    )
     if kept_idx.size == 0:
         return empty
-    pts = np.take(pts4, kept_idx, axis=0)[:, :3]  # np.take on rows is ~15x faster than fancy indexing here
-    cls = cls_all[kept_idx].astype(np.int64)
-
-    lab, is_rep = cluster_points(pts, cls, tol, method=config.cluster_method, return_representatives=True)
-    n_clusters = int(lab.max()) + 1
+    lab, first, n_clusters = components_from_keys(keys, valid, all_valid, pts4, kept_idx, cls, tol, method)
     if n_clusters <= 0:
         return empty
-    valid = lab >= 0
-    lab_v = lab if valid.all() else lab[valid]
-    counts = np.bincount(lab_v, minlength=n_clusters)
+    counts = _kernels.cluster_sizes(lab, n_clusters)
     cluster_cls = np.zeros(n_clusters, dtype=np.int64)
-    cluster_cls[lab_v] = cls if lab_v is lab else cls[valid]
+    rep_lab = lab[first]  # one point per occupied cell; clusters never mix classes
+    live = rep_lab >= 0  # the overflow cell's points have label -1
+    cluster_cls[rep_lab[live]] = cls[first[live]]
     big = counts >= min_pts[cluster_cls]
     if not big.any():
         return empty
 
-    # Order instances by (class, cluster label) and relabel 0..M-1; non-members get M (sorted last).
+    # Order instances by (class, cluster label) and relabel 0..M-1; points in no instance get M.
     big_ids = np.flatnonzero(big)
     big_ids = big_ids[np.argsort(cluster_cls[big_ids], kind="stable")]
     m = int(big_ids.size)
-    # sort key 2 * instance + (not a cell representative): instances contiguous, representatives first
-    small_dtype = np.int16 if 2 * m + 2 < np.iinfo(np.int16).max else np.int64  # int16: numpy's radix sort
-    remap = np.full(n_clusters + 1, m, dtype=small_dtype)  # index -1 (overflow points) maps to m too
+    remap = np.full(n_clusters, m, dtype=np.int64)
     remap[big_ids] = np.arange(m)
-    inst = remap[lab]
-    point_counts = counts[big_ids].astype(np.int64)
+    point_counts = counts[big_ids]
     n_members = int(point_counts.sum())
-    sort_key = inst * small_dtype(2)
-    sort_key += ~is_rep
-    order = np.argsort(sort_key, kind="stable")[:n_members]
-    inst_sorted = inst[order].astype(np.int64)
-    n_reps = np.bincount(inst_sorted[is_rep[order]], minlength=m)
-    pts_sorted = np.take(pts, order, axis=0)
+    # Grouped by instance, cell representatives first (stable: scan order within both parts).
+    rows_sorted, inst_sorted, n_reps = _kernels.group_points(
+        lab, first, valid, remap, m, n_members, kept_idx, assignment
+    )
     starts = np.zeros(m, dtype=np.int64)
     np.cumsum(point_counts[:-1], out=starts[1:])
 
-    centroids = np.add.reduceat(pts_sorted, starts, axis=0, dtype=np.float64) / point_counts[:, None]
-    extents = np.maximum.reduceat(pts_sorted, starts, axis=0).astype(np.float64)
-    extents -= np.minimum.reduceat(pts_sorted, starts, axis=0)
-    fps = segment_fps(pts_sorted, starts, point_counts, k, max_candidates=config.fps_candidates, n_preferred=n_reps)
+    sums, mins, maxs = _kernels.segment_stats(pts4, rows_sorted, starts, point_counts)
+    centroids = sums / point_counts[:, None]
+    extents = maxs.astype(np.float64)
+    extents -= mins
+    fps = segment_fps(
+        pts4, starts, point_counts, k, max_candidates=config.fps_candidates, n_preferred=n_reps, rows=rows_sorted
+    )
 
-    rows_sorted = kept_idx[order]
-    gt_ids = _majority_instance_ids(scan, rows_sorted, inst_sorted, m)
-    assignment[rows_sorted] = inst_sorted
+    gt_ids = _majority_instance_ids(scan, rows_sorted, starts, point_counts)
     instances = Instances(
         centroids_m=centroids,
         class_ids=cluster_cls[big_ids],
@@ -145,29 +148,18 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
 
 
 def _majority_instance_ids(
-    scan: Scan, point_rows: NDArray[np.int64], inst_sorted: NDArray[np.int64], m: int
+    scan: Scan, point_rows: NDArray[np.int64], starts: NDArray[np.int64], counts: NDArray[np.int64]
 ) -> NDArray[np.int64]:
-    """(M,) majority SemanticKITTI instance id of each instance's points; -1 where the mode is 0 (none)."""
-    out = np.full(m, -1, dtype=np.int64)
+    """(M,) majority SemanticKITTI instance id of each instance's points; -1 where the mode is 0 (none).
+
+    Instance i holds the scan rows ``point_rows[starts[i]:starts[i]+counts[i]]``; ties go to the smaller id.
+    """
+    from sgm_odometry.semantics import _kernels
+
+    m = int(starts.shape[0])
     if scan.instance_id is None or m == 0:
-        return out
-    ids = scan.instance_id[point_rows].astype(np.int64)
-    nz = ids != 0
-    if not nz.any():
-        return out
-    zero_counts = np.bincount(inst_sorted[~nz], minlength=m)
-    key = inst_sorted[nz] * 65536 + ids[nz]
-    uk, uc = np.unique(key, return_counts=True)
-    ui = uk // 65536
-    # Per instance the id with the largest count (ties: the smaller id, since uk is sorted and we take the first).
-    order = np.lexsort((-uc, ui))
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = ui[order][1:] != ui[order][:-1]
-    best = order[first]
-    bi = ui[best]
-    win = uc[best] > zero_counts[bi]
-    out[bi[win]] = uk[best][win] % 65536
-    return out
+        return np.full(m, -1, dtype=np.int64)
+    return _kernels.majority_ids(scan.instance_id, point_rows, starts, counts)
 
 
 def extract_instances(scan: Scan, config: SemanticsConfig) -> Instances:
