@@ -71,9 +71,20 @@ class LoopCloser(Protocol):
     """Keyframe bookkeeping + loop detection + verification (implemented in ``loop_closure``)."""
 
     def add_frame(
-        self, scan: Scan, instances: Instances, graph: InstanceGraph, T_world_lidar: NDArray[np.float64]
+        self,
+        scan: Scan,
+        instances: Instances,
+        graph: InstanceGraph,
+        T_world_lidar: NDArray[np.float64],
+        *,
+        scan_downsampled_m: NDArray[np.float64] | None = None,
+        matcher_encoding: Any | None = None,
     ) -> tuple[bool, list[LoopDecision]]:
-        """Offer a processed frame; returns (became a keyframe, loop decisions made for it)."""
+        """Offer a processed frame; returns (became a keyframe, loop decisions made for it).
+
+        ``scan_downsampled_m``: the scan voxelised at ``loop_closure.scan_voxel_m`` by the odometry, or None;
+        ``matcher_encoding``: the matcher's encoding of ``instances``, or None (both only save work).
+        """
         ...
 
 
@@ -189,6 +200,12 @@ class Frontend:
         enc_prev = self._encode(prev_inst, prev_graph)  # cached when the previous scan was matched too
         enc = self._encode(inst, graph)
         return m.match_encoded(enc, enc_prev)  # type: ignore[attr-defined]
+
+    def encoding_of(self, inst: Instances) -> Any | None:
+        """The matcher's encoding of ``inst`` when this front end made one (the latest matched scan), else None."""
+        if self._encoded is not None and self._encoded[0] is inst:
+            return self._encoded[1]
+        return None
 
     def extract(self, scan: Scan) -> tuple[Instances, InstanceGraph]:
         from sgm_odometry.semantics import build_graph, extract_instances
@@ -363,7 +380,13 @@ class SlamPipeline:
 
         keyframe, decisions = False, []
         if self.loop_closer is not None:
-            keyframe, decisions = self.loop_closer.add_frame(scan, inst, graph, T_world_lidar)
+            # KISS-ICP voxelised this scan already: the keyframe stores that when the voxel sizes agree
+            same_voxel = abs(self._kiss.frame_voxel_m - self.config.loop_closure.scan_voxel_m) < 1e-9
+            keyframe, decisions = self.loop_closer.add_frame(
+                scan, inst, graph, T_world_lidar,
+                scan_downsampled_m=est.frame_downsample if same_voxel and len(est.frame_downsample) else None,
+                matcher_encoding=self.frontend.encoding_of(inst),
+            )
         timer.lap("loop")
 
         self._update_graph(scan.frame_index, T_world_lidar, decisions)

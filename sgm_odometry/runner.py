@@ -230,8 +230,8 @@ def _loop_worker(config: Config, in_q: Any, out_q: Any) -> None:
             item = in_q.get()
             if item is None:
                 break
-            scan, inst, graph, T = item
-            out_q.put((scan.frame_index, closer.add_keyframe(scan, inst, graph, T)))
+            scan, inst, graph, T, down = item
+            out_q.put((scan.frame_index, closer.add_keyframe(scan, inst, graph, T, scan_downsampled_m=down)))
         out_q.put(None)
     except BaseException:  # noqa: BLE001 - reported to the main process, which raises
         out_q.put(("crash", traceback.format_exc()))
@@ -264,12 +264,22 @@ class AsyncLoopCloser:
         self._pending -= 1
         return list(item[1])
 
-    def add_frame(self, scan: Any, instances: Any, graph: Any, T_world_lidar: NDArray[np.float64]) -> tuple[bool, list[Any]]:
+    def add_frame(
+        self,
+        scan: Any,
+        instances: Any,
+        graph: Any,
+        T_world_lidar: NDArray[np.float64],
+        *,
+        scan_downsampled_m: NDArray[np.float64] | None = None,
+        matcher_encoding: Any | None = None,
+    ) -> tuple[bool, list[Any]]:
+        """As ``LoopCloser.add_frame``; ``matcher_encoding`` is not sent (the worker's matcher encodes)."""
         import queue
 
         keyframe = self.selector.update(scan.frame_index, T_world_lidar)
         if keyframe:
-            self._in.put((scan, instances, graph, np.asarray(T_world_lidar, dtype=np.float64)))
+            self._in.put((scan, instances, graph, np.asarray(T_world_lidar, dtype=np.float64), scan_downsampled_m))
             self._pending += 1
         decisions: list[Any] = []
         while self._pending:

@@ -72,12 +72,21 @@ class CorrespondenceVerifier:
         #: registration candidates per instance from the matcher's soft assignment (0: its hard matches)
         self.top_k, self.min_prob = int(top_k), float(min_prob)
         self.mode = config.correspondences if matcher is not None else "descriptor"
-        # matcher encodings of recent keyframes (a query is verified against up to max_verifications candidates)
+        # matcher encodings of recently verified candidate keyframes (LRU), and the current query's encoding
+        # (made by the caller, e.g. the odometry front end, which encoded the same scan): (keyframe id, encoding)
         self._encodings: OrderedDict[int, Any] = OrderedDict()
         self._encodings_max = 64
+        self._query: tuple[int, Any] | None = None
+
+    def set_query_encoding(self, keyframe_id: int, encoding: Any | None) -> None:
+        """Use ``encoding`` (the matcher's ``encode_scene`` of that keyframe's instances and graph, made
+        elsewhere) for keyframe ``keyframe_id`` instead of encoding it again; None forgets it."""
+        self._query = None if encoding is None else (int(keyframe_id), encoding)
 
     def _encoding(self, kf: "Keyframe") -> Any:
         key = kf.keyframe_id
+        if self._query is not None and key >= 0 and self._query[0] == key:
+            return self._query[1]
         enc = self._encodings.get(key) if key >= 0 else None
         if enc is None:
             enc = self.matcher.encode_scene(kf.instances, kf.graph)  # type: ignore[union-attr]
@@ -131,8 +140,8 @@ class LoopCloser:
             config.keyframe_distance_m, config.keyframe_rotation_deg, config.keyframe_max_frame_gap
         )
         self.database = KeyframeDatabase()
-        self.detector = LoopDetector(config, self.database, verify=CorrespondenceVerifier(
-            config, matcher, config.matcher_top_k, config.matcher_min_prob))
+        self.verifier = CorrespondenceVerifier(config, matcher, config.matcher_top_k, config.matcher_min_prob)
+        self.detector = LoopDetector(config, self.database, verify=self.verifier)
         self._params = DescriptorParams.from_config(config.descriptor)
         self.last_detection: LoopDetection | None = None
         #: keyframes stored since the last accepted loop (detection pauses for ``cooldown_keyframes`` of them)
@@ -145,11 +154,20 @@ class LoopCloser:
         graph: InstanceGraph | None,
         T_world_lidar: NDArray[np.float64],
         matcher_features: NDArray[np.floating] | None = None,
+        *,
+        scan_downsampled_m: NDArray[np.floating] | None = None,
+        matcher_encoding: Any | None = None,
     ) -> tuple[bool, list["LoopRecord"]]:
-        """Offer a processed frame (odometry pose ``T_world_lidar``); returns (became a keyframe, decisions)."""
+        """Offer a processed frame (odometry pose ``T_world_lidar``); returns (became a keyframe, decisions).
+
+        Optional work already done elsewhere on this scan: ``scan_downsampled_m`` (P, 3) the scan voxelised at
+        ``scan_voxel_m`` (see :func:`~sgm_odometry.loop_closure.keyframes.make_keyframe`), ``matcher_encoding``
+        the matcher's ``encode_scene(instances, graph)``.
+        """
         if not self.selector.update(scan.frame_index, T_world_lidar):
             return False, []
-        return True, self.add_keyframe(scan, instances, graph, T_world_lidar, matcher_features)
+        return True, self.add_keyframe(scan, instances, graph, T_world_lidar, matcher_features,
+                                       scan_downsampled_m=scan_downsampled_m, matcher_encoding=matcher_encoding)
 
     def add_keyframe(
         self,
@@ -158,9 +176,12 @@ class LoopCloser:
         graph: InstanceGraph | None,
         T_world_lidar: NDArray[np.float64],
         matcher_features: NDArray[np.floating] | None = None,
+        *,
+        scan_downsampled_m: NDArray[np.floating] | None = None,
+        matcher_encoding: Any | None = None,
     ) -> list["LoopRecord"]:
         """Store a frame already selected as a keyframe (by ``selector`` or an identical one elsewhere), detect
-        and verify loops for it; returns the decisions."""
+        and verify loops for it; returns the decisions. Optional arguments as in :meth:`add_frame`."""
         kf = self.database.add(
             make_keyframe(
                 scan.frame_index,
@@ -174,8 +195,10 @@ class LoopCloser:
                 keep_fps_points=self.config.keep_fps_points,
                 descriptor_params=self._params,
                 timestamp_s=scan.timestamp_s,
+                scan_downsampled_m=scan_downsampled_m,
             )
         )
+        self.verifier.set_query_encoding(kf.keyframe_id, matcher_encoding)
         if not self.config.enabled:
             return []
         if self.keyframes_since_loop is not None:

@@ -45,6 +45,16 @@ def _arrays_nbytes(obj: object) -> int:
     return total
 
 
+def _crop(points: NDArray[np.floating], max_range_m: float | None) -> NDArray[np.float32]:
+    """(P, 3) float32 finite points of (P, 3+) ``points`` within ``max_range_m`` of the sensor (None: all)."""
+    xyz = np.asarray(points, dtype=np.float32)
+    xyz = xyz.reshape(-1, xyz.shape[-1])[:, :3] if xyz.size else np.zeros((0, 3), dtype=np.float32)
+    keep = np.isfinite(xyz).all(axis=1)
+    if max_range_m is not None:
+        keep &= np.einsum("ij,ij->i", xyz, xyz) <= max_range_m**2
+    return np.ascontiguousarray(xyz[keep])
+
+
 def downsample_scan(points: NDArray[np.floating], voxel_m: float, max_range_m: float | None = None) -> NDArray[np.float32]:
     """Voxel-grid downsampling: one point per occupied voxel (the first one, KISS-ICP's C++ voxelisation;
     voxels are ``floor(p / voxel_m)``).
@@ -61,12 +71,7 @@ def downsample_scan(points: NDArray[np.floating], voxel_m: float, max_range_m: f
 
     if voxel_m <= 0:
         raise ValueError(f"voxel_m must be > 0, got {voxel_m}")
-    xyz = np.asarray(points)
-    xyz = xyz.reshape(-1, xyz.shape[-1])[:, :3] if xyz.size else np.zeros((0, 3))
-    keep = np.isfinite(xyz).all(axis=1)
-    if max_range_m is not None:
-        keep &= np.einsum("ij,ij->i", xyz, xyz) <= max_range_m**2
-    xyz = np.ascontiguousarray(xyz[keep], dtype=np.float64)
+    xyz = np.asarray(_crop(points, max_range_m), dtype=np.float64)
     if xyz.shape[0] == 0:
         return np.zeros((0, 3), dtype=np.float32)
     out = kiss_icp_pybind._voxel_down_sample(kiss_icp_pybind._Vector3dVector(xyz), float(voxel_m))
@@ -125,6 +130,7 @@ def make_keyframe(
     keep_fps_points: bool = True,
     descriptor_params: DescriptorParams | None = None,
     timestamp_s: float | None = None,
+    scan_downsampled_m: NDArray[np.floating] | None = None,
 ) -> Keyframe:
     """Build a :class:`Keyframe`: downsample the scan, compute the descriptor, optionally drop FPS points.
 
@@ -139,6 +145,9 @@ def make_keyframe(
         keep_fps_points: False stores the instances with (M, 0, 3) FPS points (saves M * K * 12 bytes; a
             matcher then needs ``matcher_features``).
         descriptor_params: descriptor parameters (defaults when None).
+        scan_downsampled_m: (P, 3+) the scan already voxel-downsampled at ``scan_voxel_m`` [m], LiDAR frame
+            (KISS-ICP's ``frame_downsample``, one point per voxel like :func:`downsample_scan`): stored,
+            cropped at ``scan_max_range_m``, instead of downsampling ``scan_points`` again. None: downsample.
     """
     T = np.asarray(T_world_lidar, dtype=np.float64)
     if T.shape != (4, 4):
@@ -155,7 +164,11 @@ def make_keyframe(
         T_world_lidar=T.copy(),
         instances=inst,
         graph=graph,
-        scan_xyz_m=downsample_scan(scan_points, scan_voxel_m, scan_max_range_m),
+        scan_xyz_m=(
+            downsample_scan(scan_points, scan_voxel_m, scan_max_range_m)
+            if scan_downsampled_m is None
+            else _crop(scan_downsampled_m, scan_max_range_m)
+        ),
         descriptor=desc,
         matcher_features=feats,
         timestamp_s=timestamp_s,

@@ -109,6 +109,11 @@ class KissOdometry:
 
     # ---------------------------------------------------------------- state
     @property
+    def frame_voxel_m(self) -> float:
+        """Voxel size of :attr:`KissEstimate.frame_downsample` [m]: KISS-ICP's map voxel size / 2."""
+        return 0.5 * float(self._kiss.config.mapping.voxel_size)
+
+    @property
     def n_frames(self) -> int:
         """Frames committed to the map so far (plus one when a frame is pending)."""
         return self._n_frames + (1 if self._pending is not None else 0)

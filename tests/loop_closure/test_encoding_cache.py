@@ -65,3 +65,20 @@ def test_verifier_uses_the_soft_assignment_candidates() -> None:
     soft = CorrespondenceVerifier(LoopClosureConfig(), SoftMatcher(), top_k=2, min_prob=0.2)._matcher_matches(q, c)
     want = candidate_matches(prob, 2, 0.2)
     assert soft.pairs.tolist() == want.pairs.tolist() and len(soft) == 4
+
+
+def test_a_query_encoding_made_elsewhere_is_used_and_does_not_evict_candidates() -> None:
+    m = CountingMatcher()
+    v = CorrespondenceVerifier(LoopClosureConfig(), m)
+    v._encodings_max = 2
+    c1, c2 = _kf(1, 5), _kf(2, 6)
+    for qid, n in ((20, 7), (21, 8), (22, 9)):
+        q = _kf(qid, n)
+        v.set_query_encoding(qid, ("enc", n))  # e.g. the odometry front end's encoding of this scan
+        for c in (c1, c2):
+            got = v._matcher_matches(q, c)
+            assert got.pairs.tolist() == m.match(n, None, c.instances, None).pairs.tolist()
+    assert sorted(m.encoded) == [5, 6]  # queries never encoded here; both candidates stayed cached
+    v.set_query_encoding(23, None)
+    v._matcher_matches(_kf(23, 4), c1)
+    assert m.encoded.count(4) == 1  # without one, the verifier encodes the query itself

@@ -74,3 +74,19 @@ def test_database_grows_updates_poses_and_rejects_out_of_order() -> None:
     assert db.bytes_per_keyframe() > db[0].nbytes
     with pytest.raises(ValueError):
         db.add(make_keyframe(5, np.eye(4), inst, pts))
+
+
+def test_make_keyframe_stores_a_given_downsampled_scan_cropped_to_range() -> None:
+    from kiss_icp.pybind import kiss_icp_pybind
+
+    pts, inst = observe(make_place(2), se3(), seed=0)
+    pts = pts[np.linalg.norm(pts[:, :3], axis=1) < 50.0]
+    own = make_keyframe(7, np.eye(4), inst, pts, scan_voxel_m=0.5, scan_max_range_m=60.0)
+    # what KISS-ICP's voxelize() gives at voxel_size / 2 = 0.5 m (the pipeline passes that)
+    kiss = np.asarray(kiss_icp_pybind._voxel_down_sample(
+        kiss_icp_pybind._Vector3dVector(pts[:, :3].astype(np.float64)), 0.5))
+    given = make_keyframe(7, np.eye(4), inst, pts, scan_voxel_m=0.5, scan_max_range_m=60.0, scan_downsampled_m=kiss)
+    np.testing.assert_array_equal(given.scan_xyz_m, own.scan_xyz_m)
+    near = make_keyframe(7, np.eye(4), inst, pts, scan_voxel_m=0.5, scan_max_range_m=20.0, scan_downsampled_m=kiss)
+    assert given.scan_xyz_m.dtype == np.float32 and 0 < len(near.scan_xyz_m) < len(given.scan_xyz_m)
+    assert np.linalg.norm(near.scan_xyz_m, axis=1).max() <= 20.0
