@@ -17,6 +17,9 @@ never influence real entries; in the output they are -inf.
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import torch
 from torch import Tensor
 
@@ -43,11 +46,48 @@ def _log_marginals(mask_x: Tensor, mask_y: Tensor, dtype: torch.dtype) -> tuple[
     return log_mu, log_nu, log_total
 
 
-def _log_step(z: Tensor, log_mu: Tensor, log_nu: Tensor, g: Tensor) -> tuple[Tensor, Tensor]:
-    """One exact log-domain Sinkhorn iteration: row then column normalisation."""
+_LOG2_E = 1.0 / math.log(2.0)
+_LN_2 = math.log(2.0)
+
+
+def _logsumexp_finite(x: Tensor, dim: int) -> Tensor:
+    """logsumexp of a finite tensor (no -inf / NaN), consumed in place: max-shifted, with exp2 (torch's float32
+    exp2 is ~4x faster than its exp on CPU; the extra rounding of x log2 e is far below float32 Sinkhorn's)."""
+    m = x.amax(dim, keepdim=True)
+    s = x.sub_(m).mul_(_LOG2_E).exp2_().sum(dim)
+    return s.log2_().mul_(_LN_2).add_(m.squeeze(dim))
+
+
+def _log_step(z: Tensor, log_mu: Tensor, log_nu: Tensor, g: Tensor, finite: bool = False) -> tuple[Tensor, Tensor]:
+    """One exact log-domain Sinkhorn iteration: row then column normalisation. ``finite``: no padding and
+    no autograd (inference), so the cheaper :func:`_logsumexp_finite` applies."""
+    if finite:
+        f = log_mu - _logsumexp_finite(z + g[:, None, :], 2)
+        return f, log_nu - _logsumexp_finite(z + f[:, :, None], 1)
     f = log_mu - torch.logsumexp(z + g[:, None, :], dim=2)
     g = log_nu - torch.logsumexp(z + f[:, :, None], dim=1)
     return f, g
+
+
+def _scaling_iterations_numpy(kernel: Tensor, mu: Tensor, nu: Tensor, n_iters: int) -> tuple[Tensor, Tensor]:
+    """The scaling loop of :func:`_scaling_block` for one CPU problem without autograd, in numpy: the same
+    float32 matrix-vector products and divisions (a = mu / (tiny + K b), b = nu / (tiny + K^T a)), at a
+    fraction of torch's per-call overhead (these are ~40 tiny calls per block). Returns a (1, R), b (1, C)."""
+    k = kernel.numpy()
+    k_t = np.ascontiguousarray(k.T)
+    mu_n, nu_n = mu.numpy(), nu.numpy()
+    tiny = np.finfo(k.dtype).tiny
+    a = np.ones_like(mu_n)
+    b = np.ones_like(nu_n)
+    tmp_r, tmp_c = np.empty_like(mu_n), np.empty_like(nu_n)
+    for _ in range(n_iters):
+        np.matmul(k, b, out=tmp_r)
+        tmp_r += tiny
+        np.divide(mu_n, tmp_r, out=a)
+        np.matmul(k_t, a, out=tmp_c)
+        tmp_c += tiny
+        np.divide(nu_n, tmp_c, out=b)
+    return torch.from_numpy(a)[None], torch.from_numpy(b)[None]
 
 
 def _scaling_block(
@@ -59,18 +99,24 @@ def _scaling_block(
     scaling factor underflows or overflows (extreme scores), returns None and the caller repeats the block in
     the log domain. ``full``: no padded row or column.
     """
-    kernel = torch.exp(z + f[:, :, None] + g[:, None, :])  # (B, R, C), padded rows/cols exactly 0
+    if full and not torch.is_grad_enabled():  # exp(x) = 2^(x log2 e), see _logsumexp_finite
+        kernel = (z + f[:, :, None]).add_(g[:, None, :]).mul_(_LOG2_E).exp2_()
+    else:
+        kernel = torch.exp(z + f[:, :, None] + g[:, None, :])  # (B, R, C), padded rows/cols exactly 0
     kernel_t = kernel.transpose(1, 2)
     mu = torch.exp(log_mu)[:, :, None]  # (B, R, 1)
     nu = torch.exp(log_nu)[:, :, None]  # (B, C, 1)
-    # tiny + K b in one op: padded rows (mu = 0, K row = 0) give 0 / tiny = 0 instead of NaN
-    tiny = torch.full((1, 1, 1), torch.finfo(z.dtype).tiny, dtype=z.dtype, device=z.device)
-    a = torch.ones_like(mu)
-    b = torch.ones_like(nu)
-    for _ in range(n_iters):
-        a = mu / torch.baddbmm(tiny, kernel, b)
-        b = nu / torch.baddbmm(tiny, kernel_t, a)
-    a, b = a[:, :, 0], b[:, :, 0]
+    if kernel.shape[0] == 1 and kernel.device.type == "cpu" and not torch.is_grad_enabled():
+        a, b = _scaling_iterations_numpy(kernel[0], mu[0, :, 0], nu[0, :, 0], n_iters)
+    else:
+        # tiny + K b in one op: padded rows (mu = 0, K row = 0) give 0 / tiny = 0 instead of NaN
+        tiny = torch.full((1, 1, 1), torch.finfo(z.dtype).tiny, dtype=z.dtype, device=z.device)
+        a = torch.ones_like(mu)
+        b = torch.ones_like(nu)
+        for _ in range(n_iters):
+            a = mu / torch.baddbmm(tiny, kernel, b)
+            b = nu / torch.baddbmm(tiny, kernel_t, a)
+        a, b = a[:, :, 0], b[:, :, 0]
     if full:  # every row / column real: one check that all scalings are positive and finite
         inf = float("inf")
         ok = bool(torch.logical_and(a > 0, a < inf).all() & torch.logical_and(b > 0, b < inf).all())
@@ -135,7 +181,7 @@ def log_sinkhorn(
     f = torch.zeros_like(log_mu)
     done = 0
     while done < iterations:
-        f, g = _log_step(z, log_mu, log_nu, g)
+        f, g = _log_step(z, log_mu, log_nu, g, full)
         done += 1
         # the last iteration is always exact, so columns meet their marginals to rounding
         block = min(exact_every - 1, iterations - done - 1) if fast else 0
@@ -143,7 +189,7 @@ def log_sinkhorn(
             out = _scaling_block(z, log_mu, log_nu, f, g, block, full)
             if out is None:
                 for _ in range(block):
-                    f, g = _log_step(z, log_mu, log_nu, g)
+                    f, g = _log_step(z, log_mu, log_nu, g, full)
             else:
                 f, g = out
             done += block
