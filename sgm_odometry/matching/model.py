@@ -206,9 +206,22 @@ class EdgeConvGCN(nn.Module):
         full = full and not self.training
         edge_mask = None if full else (neighbors >= 0) & node_mask[..., None]
         h = self._aggregate(self.layers[0](edge_input, edge_mask), edge_mask)
+        return self._rest(h, neighbors, node_mask, edge_mask, full)
+
+    def _rest(self, h: Tensor, neighbors: Tensor, node_mask: Tensor, edge_mask: Tensor | None, full: bool) -> Tensor:
         for layer in self.layers[1:]:
             h = self._edge_layer(layer, h, neighbors, edge_mask)  # type: ignore[arg-type]
         return h if full else h.masked_fill(~node_mask[..., None], 0.0)
+
+    def forward_nodes(self, x: Tensor, neighbors: Tensor, node_mask: Tensor, full: bool = False) -> Tensor:
+        """The same as ``forward(paper_edge_input(x, neighbors), ...)`` for node features x (B, L, C): in eval
+        mode the first layer then also runs per node (:meth:`_edge_layer`) instead of on the (B, L, k, 2C)
+        edge tensor."""
+        if self.training:
+            return self(paper_edge_input(x, neighbors, full), neighbors, node_mask, full)
+        edge_mask = None if full else (neighbors >= 0) & node_mask[..., None]
+        h = self._edge_layer(self.layers[0], x, neighbors, edge_mask)
+        return self._rest(h, neighbors, node_mask, edge_mask, full)
 
 
 def paper_edge_input(x: Tensor, neighbors: Tensor, full: bool = False) -> Tensor:
@@ -572,13 +585,13 @@ class DeepSGM(nn.Module):
         # inference on scenes without padding (every node real with k real neighbours): no masking needed
         full = not self.training and bool(mask.all()) and bool((nb >= 0).all())
         out: dict[str, Tensor] = {}
-        out["semantic"] = self.semantic_gcn(paper_edge_input(batch.one_hot, nb, full), nb, mask, full)
+        out["semantic"] = self.semantic_gcn.forward_nodes(batch.one_hot, nb, mask, full)
         if self.spatial_gcn is not None:
             if self.cfg.spatial_features == "yaw_invariant":
                 e = yaw_invariant_edge_input(batch.centroids_m, nb, self.cfg.coord_scale_m, full)
+                out["spatial"] = self.spatial_gcn(e, nb, mask, full)
             else:
-                e = paper_edge_input(batch.centroids_m / self.cfg.coord_scale_m, nb, full)
-            out["spatial"] = self.spatial_gcn(e, nb, mask, full)
+                out["spatial"] = self.spatial_gcn.forward_nodes(batch.centroids_m / self.cfg.coord_scale_m, nb, mask, full)
         if self.shape_branch is not None:
             out["shape"] = self.shape_branch(batch.points_m, batch.centroids_m, mask)
         return out

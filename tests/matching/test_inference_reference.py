@@ -84,3 +84,47 @@ def test_reference_detects_a_change(ref: dict[str, np.ndarray]) -> None:
     with torch.inference_mode():
         with pytest.raises(AssertionError):
             _close_log(model(bx, by).numpy(), ref["eval_log_p"])
+
+
+def _real_blocks(log_p: np.ndarray, m: int, n: int) -> np.ndarray:
+    """(M+1, N+1) real rows / columns plus the dustbin (last) of a possibly padded (L+1, L'+1) assignment."""
+    rows = [*range(m), log_p.shape[0] - 1]
+    cols = [*range(n), log_p.shape[1] - 1]
+    return log_p[np.ix_(rows, cols)]
+
+
+VARIANTS = [
+    {},
+    {"spatial_features": "raw", "shape_frame": "sensor"},
+    {"gcn_aggregation": "sum", "tnet": False},
+    {"self_attention_geometry": "none"},
+    {"attention_ffn": True},
+    {"attention_residual": False},
+    {"use_shape_branch": False},
+    {"use_spatial_branch": False},
+    {"use_self_attention": False},
+    {"use_cross_attention": False},
+]
+
+
+@pytest.mark.parametrize("over", VARIANTS, ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()) or "default")
+@pytest.mark.parametrize("equal_sizes", [True, False])
+def test_unpadded_fast_paths_equal_the_masked_paths(over: dict, equal_sizes: bool) -> None:
+    """The eval fast paths (stacked attention, per-instance shape layers, node-wise first EdgeConv layer, numpy
+    Sinkhorn scaling) run on unpadded scenes only; padded inputs take the general masked code. Both agree."""
+    from tests.matching.helpers import batch, pairs
+
+    kw = {"drop_fraction": 0.0, "extra_fraction": 0.0} if equal_sizes else {}
+    ps = pairs(21, (33,), **kw)
+    model = random_model(**over).eval()
+    bx, by, _ = batch(ps)
+    px, py, _ = batch(ps, min_slots=41)
+    m, n = bx.max_instances, by.max_instances
+    with torch.inference_mode():
+        slow = _real_blocks(model(px, py)[0].numpy(), m, n)
+        fast = _real_blocks(model(bx, by)[0].numpy(), m, n)
+        cx, cy = model.scene_cache(bx), model.scene_cache(by)
+        fx, fy = model.cached_features(cx, bx.mask, cy, by.mask)
+        cached = model.log_assignment(fx, fy, bx.mask, by.mask, fast_sinkhorn=True)[0].numpy()
+    for got in (fast, cached):
+        _close_log(got, slow)
