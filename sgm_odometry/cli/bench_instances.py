@@ -1,11 +1,14 @@
 """``sgm-odometry bench instances``: semantic instance extraction on every labelled frame of a sequence.
 
-Reports extraction and graph time (median over frames x repeats, one process, single-threaded numpy/scipy),
-instances per scan, per-class counts, repeatability on consecutive frames (share of instances with at least
+Reports scan loading, extraction and graph time per scan (median and mean over frames x repeats, one process;
+the extraction kernels are serial, ``--threads`` caps the thread pools, default 2 as on the target machine),
+the one-off cost of the first extraction in the process (numba kernels: compiled once, then loaded from their
+cache), instances per scan, per-class counts, repeatability on consecutive frames (share of instances with at least
 ``--min-points`` points that have a GT counterpart within beta in the next frame, GT poses from the dataset)
 and car purity against the SemanticKITTI instance ids; optionally a PNG top view of one scan::
 
     sgm-odometry bench instances --data ROOT --sequence 07 [--config FILE] [--json PATH] [--png PATH]
+        [--every S] [--max-frames N] [--repeats R] [--threads T]
 """
 
 from __future__ import annotations
@@ -16,7 +19,14 @@ from typing import Any
 
 from sgm_odometry.cli.common import add_config_option, add_json_option, load_config_arg, write_json
 
-TARGETS = {"extract_ms_median": 30.0, "graph_ms_median": 2.0, "repeatability": 0.9, "car_purity": 0.9}
+# issue 4: extraction <= 30 ms, graph <= 2 ms; issue 6 (SLAM at 10 frames/s): extraction + graph <= 8 ms per scan
+TARGETS = {
+    "extract_ms_median": 30.0,
+    "graph_ms_median": 2.0,
+    "instances_ms_median": 8.0,
+    "repeatability": 0.9,
+    "car_purity": 0.9,
+}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -27,6 +37,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--png", type=Path, default=None, metavar="PATH", help="write a top view of one scan here")
     p.add_argument("--png-frame", type=int, default=None, metavar="N", help="frame drawn in the PNG (default: first)")
     p.add_argument("--repeats", type=int, default=5, metavar="R", help="timed extractions per frame (default 5)")
+    p.add_argument("--every", type=int, default=1, metavar="S", help="use every S-th labelled frame (default 1: all)")
+    p.add_argument("--max-frames", type=int, default=None, metavar="N", help="at most N frames (after --every)")
+    p.add_argument("--threads", type=int, default=2, metavar="T", help="thread cap for numba/BLAS pools (default 2)")
     p.add_argument(
         "--min-points", type=int, default=300, metavar="N", help="repeatability counts instances with >= N points"
     )
@@ -75,9 +88,21 @@ def _draw(path: Path, scan: Any, extraction: Any, graph: Any, title: str, max_ra
     plt.close(fig)
 
 
+def _limit_threads(n: int) -> None:
+    """Cap the thread pools this process may use (BLAS/OpenMP variables only reach libraries loaded later)."""
+    import os
+
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(var, str(n))
+    from sgm_odometry.semantics._kernels import set_num_threads
+
+    set_num_threads(n)
+
+
 def run(args: argparse.Namespace) -> int:
     import time
 
+    _limit_threads(max(1, int(args.threads)))
     import numpy as np
 
     from sgm_odometry.datasets.kitti import KittiDataset
@@ -99,12 +124,18 @@ def run(args: argparse.Namespace) -> int:
     frames, unlabelled = _labelled_frames(ds)
     if not frames:
         raise DataError(f"{ds.labels_dir}: no NNNNNN.label files for the scans of sequence {args.sequence}; {NO_LABELS_HINT}")
+    frames = frames[:: max(1, int(args.every))]
+    if args.max_frames is not None:
+        frames = frames[: max(1, int(args.max_frames))]
     repeats = max(1, int(args.repeats))
 
     extract_ms: list[float] = []
     extract_cpu_ms: list[float] = []
     extract_best_ms: list[float] = []  # per frame: fastest of the repeats (least disturbed by other processes)
     graph_ms: list[float] = []
+    load_ms: list[float] = []
+    instances_ms: list[float] = []  # per frame: median extraction + median graph
+    first_call_ms: float | None = None
     results: dict[int, Any] = {}
     scans: dict[int, Any] = {}
     per_frame: list[dict[str, Any]] = []
@@ -112,8 +143,13 @@ def run(args: argparse.Namespace) -> int:
     counts = np.zeros(len(names), dtype=np.int64)
     pur_major = pur_total = pur_n = 0
     for f in frames:
+        t0 = time.perf_counter()
         scan = ds.scan(f)
+        load_ms.append(1e3 * (time.perf_counter() - t0))
+        t0 = time.perf_counter()
         extraction = extract_instances_with_assignment(scan, sem)  # warm-up, not timed
+        if first_call_ms is None:
+            first_call_ms = 1e3 * (time.perf_counter() - t0)
         for _ in range(repeats):
             t0, c0 = time.perf_counter(), time.process_time()
             extraction = extract_instances_with_assignment(scan, sem)
@@ -125,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             graph = build_graph(inst, sem.graph_knn)
             graph_ms.append(1e3 * (time.perf_counter() - t0))
+        instances_ms.append(float(np.median(extract_ms[-repeats:]) + np.median(graph_ms[-repeats:])))
         counts += np.bincount(inst.class_ids, minlength=len(names))
         row: dict[str, Any] = {"frame": f, "points": len(scan), "instances": len(inst)}
         if scan.instance_id is not None:
@@ -154,10 +191,19 @@ def run(args: argparse.Namespace) -> int:
         "frames": frames,
         "frames_without_labels": unlabelled,
         "cluster_method": sem.cluster_method,
+        "threads": int(args.threads),
+        "repeats": repeats,
+        "load_ms_median": float(np.median(load_ms)),
+        "load_ms_mean": float(np.mean(load_ms)),
         "extract_ms_median": float(np.median(extract_ms)),
+        "extract_ms_mean": float(np.mean(extract_ms)),
         "extract_cpu_ms_median": float(np.median(extract_cpu_ms)),
         "extract_ms_best_median": float(np.median(extract_best_ms)),
         "graph_ms_median": float(np.median(graph_ms)),
+        "graph_ms_mean": float(np.mean(graph_ms)),
+        "instances_ms_median": float(np.median(instances_ms)),
+        "instances_ms_mean": float(np.mean(instances_ms)),
+        "first_call_ms": first_call_ms,
         "instances_per_scan_mean": float(sum(r["instances"] for r in per_frame) / n_scans),
         "repeatability": found / eligible if eligible else None,
         "repeatability_min_points": int(args.min_points),
@@ -183,6 +229,13 @@ def run(args: argparse.Namespace) -> int:
           f"CPU time {payload['extract_cpu_ms_median']:.2f} ms, fastest repeat {payload['extract_ms_best_median']:.2f} ms; "
           "wall time includes waiting on a busy machine)")
     print(f"graph_ms_median         {payload['graph_ms_median']:.3f}  (target <= {TARGETS['graph_ms_median']:.0f})")
+    print(f"ms per scan ({n_scans} scans x {repeats} repeats, threads {args.threads}): "
+          f"load median {payload['load_ms_median']:.2f} mean {payload['load_ms_mean']:.2f} | "
+          f"extract median {payload['extract_ms_median']:.2f} mean {payload['extract_ms_mean']:.2f} | "
+          f"graph median {payload['graph_ms_median']:.3f} mean {payload['graph_ms_mean']:.3f} | "
+          f"extract+graph median {payload['instances_ms_median']:.2f} mean {payload['instances_ms_mean']:.2f} "
+          f"(target <= {TARGETS['instances_ms_median']:.0f})")
+    print(f"first extraction in this process {first_call_ms:.0f} ms (compiles the kernels once, later loads their cache)")
     print(f"instances_per_scan_mean {payload['instances_per_scan_mean']:.1f}")
     print(f"repeatability           {rep_txt}  (target >= {TARGETS['repeatability']})")
     print(f"car_purity              {fmt(payload['car_purity'], '.3f')} ({pur_n} car instances)  (target >= {TARGETS['car_purity']})")

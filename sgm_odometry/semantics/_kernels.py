@@ -14,6 +14,13 @@ from numba import njit
 _JIT = {"cache": True, "nogil": True, "boundscheck": False}
 
 
+def set_num_threads(n: int) -> None:
+    """Cap numba's thread pool at ``n`` (the kernels here are serial; this bounds any parallel use)."""
+    import numba
+
+    numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
+
+
 @njit(**_JIT)
 def cell_keys(
     xyz: np.ndarray, class_idx: np.ndarray, voxel_m: np.ndarray, axis_bits: int, axis_offset: int, max_index: int

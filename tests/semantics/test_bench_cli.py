@@ -71,3 +71,17 @@ def test_bench_instances_without_labels_is_a_clear_error(tmp_path, capsys):
     assert main(["bench", "instances", "--data", str(root), "--sequence", "00"]) == 2
     err = capsys.readouterr().err
     assert "no NNNNNN.label files" in err and "labels_dir" in err
+
+
+def test_bench_instances_frame_selection_and_speed_keys(tmp_path, capsys):
+    root = write_sequence(tmp_path / "data", n_frames=5)
+    out_json = tmp_path / "b.json"
+    assert main(["bench", "instances", "--data", str(root), "--sequence", "00", "--json", str(out_json),
+                 "--repeats", "2", "--every", "2", "--max-frames", "2", "--threads", "1"]) == 0
+    res = json.loads(out_json.read_text())
+    assert res["frames"] == [0, 2] and res["threads"] == 1 and res["repeats"] == 2
+    for key in ("load_ms_median", "load_ms_mean", "extract_ms_mean", "graph_ms_mean", "instances_ms_median",
+                "instances_ms_mean", "first_call_ms"):
+        assert res[key] > 0.0, key
+    assert res["instances_ms_median"] >= res["graph_ms_median"]
+    assert "extract+graph median" in capsys.readouterr().out
