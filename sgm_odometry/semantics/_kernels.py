@@ -430,12 +430,13 @@ def group_points(
     n_members: int,
     kept: np.ndarray,
     assignment: np.ndarray,
+    with_assignment: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Members of the M instances, grouped: instance by instance, cell representatives first, scan order.
 
     The order is ``np.argsort(2 * inst + (not representative), kind="stable")[:n_members]`` with
     ``inst = remap[lab]`` (M for points in no instance, lab -1 included); representatives are the points
-    ``first`` that are valid. Writes ``assignment[kept[p]] = inst`` for members.
+    ``first`` that are valid. Writes ``assignment[kept[p]] = inst`` for members when ``with_assignment``.
 
     Returns:
         (n_members,) int64 scan rows, (n_members,) int64 instance per row, (M,) int64 representatives per
@@ -471,7 +472,8 @@ def group_points(
         if at < n_members:
             rows[at] = kept[p]
             inst_sorted[at] = k >> 1
-            assignment[kept[p]] = k >> 1
+            if with_assignment:
+                assignment[kept[p]] = k >> 1
         pos[k] = at + 1
     return rows, inst_sorted, n_reps
 

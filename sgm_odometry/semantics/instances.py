@@ -60,6 +60,14 @@ def _class_params(config: SemanticsConfig) -> tuple[tuple[str, ...], NDArray[np.
 def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Extraction:
     """Cluster a labelled scan into semantic instances and keep the point -> instance assignment.
 
+    See :func:`extract_instances` for the arguments and errors.
+    """
+    return _extract(scan, config, with_assignment=True)
+
+
+def _extract(scan: Scan, config: SemanticsConfig, with_assignment: bool) -> Extraction:
+    """The extraction; without ``with_assignment`` the returned ``point_instance`` is an empty array.
+
     Points of the configured classes within ``config.max_range_m`` (3-D distance from the sensor) are
     clustered per class with the class's ``tolerance_m``; clusters with fewer than ``min_points`` points are
     dropped. Instances are ordered by class index, then by cluster order (deterministic).
@@ -77,7 +85,7 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
             f"frame {scan.frame_index:06d}: {scan.semantic_raw.shape[0]} labels for {n_all} points; "
             "labels must come from the same scan"
         )
-    assignment = np.full(n_all, -1, dtype=np.int64)
+    assignment = np.full(n_all if with_assignment else 0, -1, dtype=np.int64)
     empty = Extraction(Instances.empty(names, k, scan.frame_index), assignment)
     if n_all == 0:
         return empty
@@ -119,7 +127,7 @@ def extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -> Ex
     n_members = int(point_counts.sum())
     # Grouped by instance, cell representatives first (stable: scan order within both parts).
     rows_sorted, inst_sorted, n_reps = _kernels.group_points(
-        lab, first, valid, remap, m, n_members, kept_idx, assignment
+        lab, first, valid, remap, m, n_members, kept_idx, assignment, with_assignment
     )
     starts = np.zeros(m, dtype=np.int64)
     np.cumsum(point_counts[:-1], out=starts[1:])
@@ -175,4 +183,4 @@ def extract_instances(scan: Scan, config: SemanticsConfig) -> Instances:
     Raises:
         DataError: the scan has no labels (the message says how to supply them).
     """
-    return extract_instances_with_assignment(scan, config).instances
+    return _extract(scan, config, with_assignment=False).instances

@@ -13,7 +13,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from sgm_odometry.config import SemanticsConfig, config_from_dict
-from sgm_odometry.semantics import _kernels, build_graph, extract_instances_with_assignment
+from sgm_odometry.semantics import _kernels, build_graph, extract_instances, extract_instances_with_assignment
 from sgm_odometry.semantics.clustering import cluster_points, unique_inverse_runs
 from sgm_odometry.semantics.fps import segment_fps
 from sgm_odometry.types import Scan
@@ -64,6 +64,9 @@ def assert_same_extraction(scan: Scan, cfg: SemanticsConfig) -> int:
         np.testing.assert_array_equal(x, y, err_msg=field)
     assert a.class_names == b.class_names and a.frame_index == b.frame_index
     np.testing.assert_array_equal(new.point_instance, ref.point_instance)
+    plain = extract_instances(scan, cfg)  # the path without the point assignment (the SLAM front end's)
+    for field in ("centroids_m", "class_ids", "point_counts", "extents_m", "fps_points_m", "gt_instance_ids"):
+        np.testing.assert_array_equal(getattr(plain, field), getattr(b, field), err_msg=field)
     ga, gb = build_graph(a, cfg.graph_knn), build_graph(b, cfg.graph_knn)
     np.testing.assert_array_equal(ga.neighbors, gb.neighbors)
     np.testing.assert_array_equal(ga.edges, gb.edges)
