@@ -12,8 +12,10 @@ joined. An exact cluster is never split (two points within ``tol`` are in the sa
 points up to ``2*sqrt(3)*tol`` apart can be joined, so nearby objects (parked cars 0.5-1 m apart) merge. It is
 about 2x cheaper than ``radius`` and kept for speed comparisons.
 
-Both sort only the run heads of the cell keys (LiDAR points come in firing order), never all the points, and
-cost a few ms per 120k-point scan (open3d DBSCAN: ~1 s).
+Both sort only the run heads of the cell keys (LiDAR points come in firing order), never all the points; the
+per-point passes (cell keys, run heads, label expansion) and the union-find run as compiled kernels
+(``_kernels``), the radius pairs come from scipy's KD-tree. About 3 ms per 120k-point scan, 2 of them the
+KD-tree (open3d DBSCAN: ~1 s).
 """
 
 from __future__ import annotations
@@ -117,31 +119,6 @@ def voxel_components(sorted_unique_keys: NDArray[np.int64]) -> NDArray[np.int64]
     return _kernels.components(n, np.stack([rows, cols], axis=1))
 
 
-def radius_components(
-    xyz: NDArray[np.floating], class_idx: NDArray[np.integer], tolerance_m: NDArray[np.floating]
-) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]:
-    """Cluster labels (N,), validity (N,) and cell representatives (V,) by the ``radius`` method."""
-    from scipy.spatial import cKDTree
-
-    from sgm_odometry.semantics import _kernels
-
-    cls = np.asarray(class_idx, dtype=np.int64)
-    tol = np.asarray(tolerance_m, dtype=np.float32)
-    # cells of tol/2: voxel_keys divides by the voxel size, so pass tol/2 and scale only the V representatives
-    keys, valid, all_valid = _voxel_keys(xyz, cls, tol * np.float32(0.5))
-    uniq, first, inv = unique_inverse_runs(keys)
-    inv_tol = 1.0 / tol.astype(np.float64)
-    reps = np.take(xyz, first, axis=0).astype(np.float64) * inv_tol[cls[first]][:, None]  # tolerance = 1 in these units
-    rep_cls = uniq >> (3 * _AXIS_BITS)
-    if not all_valid:
-        reps[~valid[first]] = -1e15  # the overflow cell: far from everything (its points get -1)
-    # Separate the classes in space so that one tree serves all (scaled coordinates are bounded by the key range).
-    reps[:, 0] += rep_cls.astype(np.float64) * (4.0 * (MAX_VOXEL_INDEX + 2) * 0.5)
-    pairs = cKDTree(reps, balanced_tree=False).query_pairs(1.0, output_type="ndarray")  # unbalanced: 2x faster build
-    labels = _kernels.components(int(uniq.shape[0]), pairs.astype(np.int64, copy=False))
-    return labels[inv], valid, first
-
-
 def _unique_index_inverse(keys: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
     """``np.unique(keys, return_index=True, return_inverse=True)``, by one plain sort of compacted keys."""
     from sgm_odometry.semantics import _kernels
@@ -242,15 +219,11 @@ def cluster_points(
     if n == 0:
         labels = np.zeros(0, dtype=np.int64)
         return (labels, np.zeros(0, dtype=bool)) if return_representatives else labels
-    with np.errstate(over="ignore", invalid="ignore"):  # huge/NaN coordinates are flagged invalid
-        if method == "radius":
-            labels, valid, first = radius_components(xyz, class_idx, tolerance_m)
-        else:
-            keys, valid = voxel_keys(xyz, class_idx, tolerance_m)
-            uniq, first, inv = unique_inverse_runs(keys)
-            labels = voxel_components(uniq)[inv]
-    if not valid.all():
-        labels[~valid] = -1
+    xyz = np.asarray(xyz)
+    cls = np.asarray(class_idx, dtype=np.int64)
+    tol = np.asarray(tolerance_m, dtype=np.float32)
+    keys, valid, all_valid = _voxel_keys(xyz, cls, tol * np.float32(0.5) if method == "radius" else tol)
+    labels, first, _ = components_from_keys(keys, valid, all_valid, xyz, None, cls, tol, method)
     if not return_representatives:
         return labels
     rep = np.zeros(n, dtype=bool)

@@ -1,6 +1,7 @@
 """Farthest point sampling (paper §IV-A: K = 128 points per instance), batched over instances.
 
-All instances of a scan are sampled together: one (3, M, C) array, K - 1 vectorised steps. Instances with at
+All instances of a scan are sampled together: one (3, M, C) candidate array, K - 1 steps in a compiled kernel
+(``_kernels.fps_steps``, the same float32 arithmetic and first-argmax as vectorised numpy steps). Instances with at
 most K points return all their points (cycled to K). Larger instances are first reduced to at most
 ``max_candidates`` candidates, then sampled exactly by FPS from the candidate farthest from the centroid.
 Candidates are the segment's ``n_preferred`` leading points (one point per occupied clustering cell: a
