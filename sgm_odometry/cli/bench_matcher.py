@@ -82,8 +82,9 @@ def _measure(matcher: Any, pair: Any, repeats: int, warmup: int) -> dict[str, di
 
 
 def run(args: argparse.Namespace) -> int:
+    from importlib.metadata import version
+
     import numpy as np
-    import torch
 
     from sgm_odometry.errors import ModelError, SgmError
     from sgm_odometry.matching.matcher import make_matcher, resolve_weights_path
@@ -98,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     if args.repeats < 1 or args.warmup < 0 or args.threads < 1:
         raise SgmError("--repeats and --threads must be >= 1, --warmup >= 0")
     cfg = load_config_arg(args)
-    update: dict[str, Any] = {"inference_threads": args.threads}
+    update: dict[str, Any] = {"inference_threads": args.threads}  # the matcher sets torch's threads per call
     if args.weights is not None:
         if not args.weights.is_file():
             raise ModelError(f"{args.weights}: weights file not found (--weights)")
@@ -107,7 +108,6 @@ def run(args: argparse.Namespace) -> int:
     matcher = make_matcher(cfg)
     if matcher is None:
         raise ModelError(f"{resolve_weights_path(cfg)}: no DeepSGM weights; pass --weights FILE or set matching.weights_path")
-    torch.set_num_threads(args.threads)
     names = tuple(cfg.semantics.classes)
     rows = []
     for n in sizes:
@@ -144,7 +144,7 @@ def run(args: argparse.Namespace) -> int:
         "target_met_pair": bool(at_target[0]["ms_per_pair_median"] <= TARGET_MS) if at_target else None,
         "target_met_cached": bool(at_target[0]["ms_per_frame_cached_median"] <= TARGET_MS) if at_target else None,
         "load_average_1min": os.getloadavg()[0],
-        "torch": str(torch.__version__),
+        "torch": version("torch"),
     }
     print(f"DeepSGM inference, {args.threads} torch thread(s), K = {cfg.semantics.fps_points} points, "
           f"median of {args.repeats} after {args.warmup} warm-up runs (wall ms; CPU ms in brackets)")
