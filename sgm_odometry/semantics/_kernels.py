@@ -613,3 +613,31 @@ def fps_candidates(
             c3[1, b, j] = pts[row, 1]
             c3[2, b, j] = pts[row, 2]
     return c3
+
+
+@njit(**_JIT)
+def radix_sort(a: np.ndarray) -> np.ndarray:
+    """Sorted copy of non-negative int64 values (LSD radix sort, 11-bit digits, only the digits in use)."""
+    n = a.shape[0]
+    src = a.copy()
+    if n < 2:
+        return src
+    hi = np.int64(0)
+    for q in range(n):
+        hi = max(hi, src[q])
+    dst = np.empty(n, dtype=np.int64)
+    count = np.empty(2049, dtype=np.int64)
+    shift = 0
+    while shift < 63 and (hi >> shift) > 0:
+        count[:] = 0
+        for q in range(n):
+            count[((src[q] >> shift) & 2047) + 1] += 1
+        for d in range(2048):
+            count[d + 1] += count[d]
+        for q in range(n):
+            d = (src[q] >> shift) & 2047
+            dst[count[d]] = src[q]
+            count[d] += 1
+        src, dst = dst, src
+        shift += 11
+    return src

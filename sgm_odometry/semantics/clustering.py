@@ -120,14 +120,14 @@ def voxel_components(sorted_unique_keys: NDArray[np.int64]) -> NDArray[np.int64]
 
 
 def _unique_index_inverse(keys: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """``np.unique(keys, return_index=True, return_inverse=True)``, by one plain sort of compacted keys."""
+    """``np.unique(keys, return_index=True, return_inverse=True)``, by one radix sort of compacted keys."""
     from sgm_odometry.semantics import _kernels
 
     comp, ok = _kernels.compact_keys(keys, _AXIS_BITS)
     if not ok:
         uniq, first, inv = np.unique(keys, return_index=True, return_inverse=True)
         return uniq, first, inv.reshape(-1)
-    comp.sort()
+    comp = _kernels.radix_sort(comp)  # distinct non-negative composites: any sort gives the same order
     index_mask = (1 << max(1, (int(keys.shape[0]) - 1).bit_length())) - 1
     return _kernels.decode_sorted(comp, keys, np.int64(index_mask))
 

@@ -178,6 +178,9 @@ def test_unique_and_components_kernels_match_numpy_scipy():
     np.testing.assert_array_equal(uniq, u2)
     np.testing.assert_array_equal(first, f2)
     np.testing.assert_array_equal(inv, i2.reshape(-1))
+    for size in (0, 1, 2, 5000):
+        vals = rng.integers(0, 1 << 60, size).astype(np.int64)
+        np.testing.assert_array_equal(_kernels.radix_sort(vals), np.sort(vals))
     n = 300
     pairs = rng.integers(0, n, (250, 2)).astype(np.int64)
     g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
