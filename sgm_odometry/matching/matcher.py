@@ -132,9 +132,16 @@ def hard_matches(prob: NDArray[np.float64], threshold: float) -> Matches:
     ok[ok] &= prob[i[ok], j[ok]] > threshold
     pairs = np.column_stack([i[ok], j[ok]]).astype(np.int64)
     scores = prob[pairs[:, 0], pairs[:, 1]].astype(np.float64)
-    ux = np.setdiff1d(np.arange(m), pairs[:, 0]).astype(np.int64)
-    uy = np.setdiff1d(np.arange(n), pairs[:, 1]).astype(np.int64)
-    return Matches(pairs, scores, ux, uy)
+    return Matches(pairs, scores, *_unmatched(m, n, pairs))
+
+
+def _unmatched(m: int, n: int, pairs: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Sorted indices of X (of M) and Y (of N) that appear in no pair (as np.setdiff1d, without sorting)."""
+    free_x = np.ones(m, dtype=bool)
+    free_y = np.ones(n, dtype=bool)
+    free_x[pairs[:, 0]] = False
+    free_y[pairs[:, 1]] = False
+    return np.flatnonzero(free_x).astype(np.int64), np.flatnonzero(free_y).astype(np.int64)
 
 
 def candidate_matches(prob: NDArray[np.float64], top_k: int, min_prob: float) -> Matches:
@@ -155,9 +162,7 @@ def candidate_matches(prob: NDArray[np.float64], top_k: int, min_prob: float) ->
     key = np.unique(i[keep] * n + j[keep])
     pairs = np.column_stack([key // n, key % n]).astype(np.int64)
     scores = p[pairs[:, 0], pairs[:, 1]].astype(np.float64)
-    ux = np.setdiff1d(np.arange(m), pairs[:, 0]).astype(np.int64)
-    uy = np.setdiff1d(np.arange(n), pairs[:, 1]).astype(np.int64)
-    return Matches(pairs, scores, ux, uy)
+    return Matches(pairs, scores, *_unmatched(m, n, pairs))
 
 
 def _empty(m: int, n: int) -> Matches:
