@@ -10,6 +10,7 @@ OWNERS = {
     "torch": ("sgm_odometry/matching", "sgm_odometry/segmentation"),
     "rerun": ("sgm_odometry/viz",),
     "gtsam": ("graph_backend",),
+    "numba": ("sgm_odometry/semantics",),
 }
 
 
