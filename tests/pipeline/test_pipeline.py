@@ -201,3 +201,44 @@ def test_skipped_scans_do_not_break_the_motion_model(sim_root: Path) -> None:
     assert abs(step - per_frame_gt) < 0.25 * per_frame_gt, (step, per_frame_gt)
     err = np.linalg.norm(res.T_world_lidar[:3, 3] - gt[5][:3, 3])
     assert err < 0.3, f"the scan after the gap was registered {err:.2f} m off"
+
+
+def test_keyframes_reuse_the_odometry_voxelisation_and_the_front_end_encoding(sim_root: Path) -> None:
+    """The loop closer gets KISS-ICP's 0.5 m frame_downsample of the scan (stored cropped, not voxelised again)
+    and the front end's matcher encoding of the scan's instances (not encoded again)."""
+    from sgm_odometry.loop_closure import make_loop_closer
+    from sgm_odometry.loop_closure.keyframes import downsample_scan
+    from sgm_odometry.pipeline import SlamPipeline
+
+    class CountingMatcher:
+        def __init__(self) -> None:
+            self.encoded = 0
+
+        def encode_scene(self, instances, graph):  # noqa: ANN001
+            self.encoded += 1
+            return instances
+
+        def match_encoded(self, enc_x, enc_y):  # noqa: ANN001
+            from sgm_odometry.types import Matches
+
+            return Matches(np.zeros((0, 2), np.int64), np.zeros(0), np.arange(len(enc_x)), np.arange(len(enc_y)))
+
+    ds = KittiDataset(sim_root, "00")
+    cfg = config_from_dict({"loop_closure": {"min_frame_gap": 1, "keyframe_distance_m": 0.5, "correspondences": "matcher"}})
+    m = CountingMatcher()
+    closer = make_loop_closer(cfg, m)
+    pipe = SlamPipeline(cfg, matcher=m, loop_closer=closer)
+    decisions = []
+    for f in range(6):
+        decisions += pipe.process(ds.scan(f)).loops
+    kfs = list(closer.database)
+    assert len(kfs) >= 3
+    queries, candidates = {d.query_frame for d in decisions}, {d.match_frame for d in decisions}
+    assert len(queries) >= 2
+    # one encoding per scan by the front end, plus one per distinct candidate keyframe; queries are not re-encoded
+    assert m.encoded == 6 + len(candidates)
+    scan = ds.scan(kfs[-1].frame_index)
+    own = downsample_scan(scan.points, 0.5, cfg.loop_closure.scan_max_range_m)
+    # KISS-ICP voxelises before its range crop: at most a few points at the 60 m border differ
+    assert abs(len(kfs[-1].scan_xyz_m) - len(own)) <= 0.01 * len(own)
+    assert np.linalg.norm(kfs[-1].scan_xyz_m, axis=1).max() <= cfg.loop_closure.scan_max_range_m
