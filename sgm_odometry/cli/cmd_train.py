@@ -47,7 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--val-pairs", type=int, metavar="N", help="validation pairs")
     p.add_argument("--export", type=Path, metavar="PATH", help="also copy the best weights to PATH")
     p.add_argument("--init-weights", type=Path, metavar="PT",
-                   help="segmenter: fine-tune from this weights file (network, input normalisation, intensity reference)")
+                   help="fine-tune from this weights file (fresh optimiser). matcher: a deepsgm.pt of the same "
+                        "architecture as the config's matching stage; segmenter: network, input normalisation, "
+                        "intensity reference")
     add_config_option(p)
     add_json_option(p)
 
@@ -119,7 +121,8 @@ def run(args: argparse.Namespace) -> int:
               f"({rec['train_s'] + rec['val_s']:.0f} s)", flush=True)
 
     res = train_matcher(cfg, train, val, args.out, epochs=args.epochs, resume=args.resume, seed=seed,
-                        max_minutes=args.max_minutes, extra_metadata={"data": data_desc}, on_epoch=report)
+                        max_minutes=args.max_minutes, extra_metadata={"data": data_desc}, on_epoch=report,
+                        init_weights=args.init_weights)
     if args.export is not None and res.weights_path is not None:
         args.export.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(res.weights_path, args.export)
@@ -133,6 +136,6 @@ def run(args: argparse.Namespace) -> int:
         "train_seconds": res.train_seconds, "cache_seconds": t_cache, "stopped_by_budget": res.stopped_by_budget,
         "weights": str(res.weights_path) if res.weights_path else None, "checkpoint": str(res.checkpoint_path),
         "curves": str(res.curves_path) if res.curves_path else None, "exported": str(args.export) if args.export else None,
-        "data": data_desc, "seed": seed, "history": res.history,
+        "data": data_desc, "seed": seed, "init_weights": res.extra.get("init_weights"), "history": res.history,
     })
     return 0

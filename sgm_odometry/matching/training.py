@@ -237,8 +237,10 @@ def _np_state(rng: np.random.Generator) -> str:
 
 def save_checkpoint(path: Path, model: DeepSGM, opt: torch.optim.Optimizer, sched: Any, epoch: int,
                     history: list[dict[str, float]], best: dict[str, Any], class_names: tuple[str, ...],
-                    rng: np.random.Generator, train_seconds: float) -> None:
-    """Write the training state after ``epoch`` (1-based count of finished epochs) atomically."""
+                    rng: np.random.Generator, train_seconds: float, init: dict[str, Any] | None = None) -> None:
+    """Write the training state after ``epoch`` (1-based count of finished epochs) atomically.
+
+    ``init`` describes the weights the run started from (:func:`init_from_weights`; None: random init)."""
     blob = {
         "format": CHECKPOINT_FORMAT,
         "epoch": int(epoch),
@@ -251,6 +253,7 @@ def save_checkpoint(path: Path, model: DeepSGM, opt: torch.optim.Optimizer, sche
         "numpy_rng_json": _np_state(rng),
         "torch_rng": torch.get_rng_state(),
         "train_seconds": float(train_seconds),
+        "init_json": json.dumps(init),
     }
     tmp = path.with_suffix(".tmp")
     torch.save(blob, tmp)
@@ -271,6 +274,30 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
 
 
 # -- training ---------------------------------------------------------------------------------------
+
+
+def init_from_weights(model: DeepSGM, path: Path | str, class_names: tuple[str, ...]) -> dict[str, Any]:
+    """Load the network weights of a :func:`save_weights` file into ``model`` (fine-tuning start point).
+
+    Only the network is taken: the optimiser, scheduler and epoch count start fresh. Returns a description
+    (path, sha256 prefix, architecture hash, the source's epoch/seed) for the checkpoint and the exported
+    weights. Raises ModelError: file unreadable or architecture (matching config / class list) differs.
+    """
+    path = Path(path)
+    meta, state = read_weights(path)
+    want = architecture_hash(model.cfg, class_names)
+    if meta.get("architecture_hash") != want:
+        raise ModelError(f"{path}: weights architecture {meta.get('architecture_hash')} differs from the config's "
+                         f"matching stage ({want}); pass the matching config those weights were trained with")
+    try:
+        model.load_state_dict(state)
+    except RuntimeError as err:
+        first = (str(err).strip().splitlines() or [""])[0][:200]
+        raise ModelError(f"{path}: weights do not fit the network ({first}); re-export them") from None
+    src = meta.get("extra", {}) if isinstance(meta.get("extra"), dict) else {}
+    return {"path": str(path), "sha256": _file_sha(path), "architecture_hash": want, "source_epoch": src.get("epoch"),
+            "source_seed": src.get("seed"), "optimizer": "fresh (Adam state, learning-rate schedule and epochs restart)"}
+
 
 
 @dataclass
@@ -342,6 +369,7 @@ def train_matcher(
     progress: bool | None = None,
     extra_metadata: dict[str, Any] | None = None,
     on_epoch: Callable[[dict[str, float]], None] | None = None,
+    init_weights: Path | str | None = None,
 ) -> TrainResult:
     """Train DeepSGM on pairs of cached frames; see the module docstring for the schedule and outputs.
 
@@ -358,6 +386,8 @@ def train_matcher(
         progress: tqdm bars (None: only on a terminal).
         extra_metadata: stored in the exported weights' ``extra`` (data description etc.).
         on_epoch: called with each epoch's record.
+        init_weights: start from this weights file (:func:`init_from_weights`: same architecture hash, fresh
+            optimiser) instead of a random init; ignored on ``resume`` (the checkpoint holds the network).
 
     Raises:
         ModelError: checkpoint missing / incompatible on resume. DataError: no usable pairs.
@@ -384,6 +414,10 @@ def train_matcher(
         best: dict[str, Any] = {"epoch": 0, "score": -math.inf, "metrics": {}}
         start_epoch, train_seconds = 0, 0.0
         rng = np.random.default_rng([seed, 0])
+        init: dict[str, Any] | None = None
+        if init_weights is not None and not resume:
+            init = init_from_weights(model, init_weights, names)
+            log.info("initialised from %s (fresh optimiser)", init_weights)
         if resume:
             blob = load_checkpoint(ckpt_path)
             if blob["architecture_hash"] != architecture_hash(config.matching, names):
@@ -396,6 +430,9 @@ def train_matcher(
             history = json.loads(blob["history_json"])
             best = json.loads(blob["best_json"])
             train_seconds = float(blob["train_seconds"])
+            init = json.loads(blob.get("init_json", "null"))
+            if init_weights is not None:
+                log.info("resume: --init-weights ignored, the checkpoint holds the network")
             rng.bit_generator.state = json.loads(blob["numpy_rng_json"])
             torch.set_rng_state(blob["torch_rng"])
             log.info("resumed %s at epoch %d", ckpt_path, start_epoch)
@@ -450,10 +487,10 @@ def train_matcher(
                 meta = {
                     "epoch": epoch + 1, "seed": seed, "select_metric": tc.select_metric, "validation": metrics,
                     "train_seconds": train_seconds, "training": tc.model_dump(mode="json"),
-                    **(extra_metadata or {}),
+                    "init_weights": init, **(extra_metadata or {}),
                 }
                 save_weights(model, weights_path, names, extra=meta)
-            save_checkpoint(ckpt_path, model, opt, sched, epoch + 1, history, best, names, rng, train_seconds)
+            save_checkpoint(ckpt_path, model, opt, sched, epoch + 1, history, best, names, rng, train_seconds, init)
             write_history(out, history)
             plot_curves(history, out / "curves.png")
             log.info("epoch %d: train loss %.3f, val loss %.3f, IP %.1f%%, IR %.1f%%, registered %.1f%% (%.0f s)",
@@ -466,7 +503,8 @@ def train_matcher(
             epochs_done=len(history), best_epoch=int(best["epoch"]), best=dict(best["metrics"]), history=history,
             weights_path=weights_path if weights_path.is_file() else None, checkpoint_path=ckpt_path,
             curves_path=curves, train_seconds=train_seconds, stopped_by_budget=stopped,
-            extra={"ablation": ablation_name(config.matching), "val_pairs": len(val_pairs), "train_candidates": len(sampler)},
+            extra={"ablation": ablation_name(config.matching), "val_pairs": len(val_pairs), "train_candidates": len(sampler),
+                   "init_weights": init},
         )
     finally:
         torch.set_num_threads(threads_before)

@@ -284,3 +284,83 @@ def test_shipped_weights_match_a_simulated_consecutive_pair() -> None:
         T = T_x_y @ np.linalg.inv(T_aug)
         ip = inlier_precision(yr.centroids_m[m.pairs[:, 1]], xs.centroids_m[m.pairs[:, 0]], T, 1.0)
         assert len(m) >= 0.5 * len(gt) and ip >= 0.9, (yaw, len(m), len(gt), ip)
+
+
+# -- fine-tuning from given weights ----------------------------------------------------------------
+
+
+def _max_abs_diff(a: dict, b: dict) -> float:  # type: ignore[type-arg]
+    """Largest parameter difference (BatchNorm running statistics move with any forward pass: left out)."""
+    return max(float((a[k].double() - b[k].double()).abs().max()) for k in a
+               if a[k].is_floating_point() and "running_" not in k)
+
+
+def test_init_weights_starts_from_the_given_network_with_a_fresh_optimiser(tmp_path: Path) -> None:
+    from sgm_odometry.matching.matcher import read_weights
+    from sgm_odometry.matching.training import load_checkpoint, train_matcher
+
+    train, val = [instance_sequence(8, 14)], [instance_sequence(9, 8)]
+    src = train_matcher(tiny_config(learning_rate=3e-3), train, val, tmp_path / "src", epochs=2, seed=0, progress=False)
+    _, w_src = read_weights(src.weights_path)
+    # a negligible learning rate: the network after one epoch is (almost) where it started
+    still = tiny_config(learning_rate=1e-9)
+    ft = train_matcher(still, train, val, tmp_path / "ft", epochs=1, seed=5, progress=False, init_weights=src.weights_path)
+    rnd = train_matcher(still, train, val, tmp_path / "rnd", epochs=1, seed=5, progress=False)
+    _, w_ft = read_weights(ft.weights_path)
+    _, w_rnd = read_weights(rnd.weights_path)
+    assert _max_abs_diff(w_ft, w_src) < 1e-5
+    assert _max_abs_diff(w_rnd, w_src) > 1e-2  # a random init (same seed) is elsewhere
+    assert ft.history[0]["val_loss"] != pytest.approx(rnd.history[0]["val_loss"], rel=1e-3)
+    # fresh optimiser and schedule: epochs count from 1, the lr is the config's, Adam has one epoch of steps
+    blob = load_checkpoint(tmp_path / "ft" / "checkpoint.pt")
+    assert blob["epoch"] == 1 and ft.history[0]["lr"] == pytest.approx(1e-9)
+    assert blob["scheduler"]["last_epoch"] == 1
+    steps = {int(s["step"]) for s in blob["optimizer"]["state"].values()}
+    assert steps == {2}  # 16 pairs / batch 8 in this run only, not the source run's 4 steps
+    init = json.loads(blob["init_json"])
+    assert init["path"] == str(src.weights_path) and init["source_epoch"] == src.best_epoch
+    meta, _ = read_weights(ft.weights_path)
+    assert meta["extra"]["init_weights"]["sha256"] == init["sha256"] and "fresh" in init["optimizer"]
+    assert ft.extra["init_weights"] == init and rnd.extra["init_weights"] is None
+    # resume keeps the record (and ignores init_weights: the checkpoint holds the network)
+    more = train_matcher(still, train, val, tmp_path / "ft", epochs=2, seed=5, resume=True, progress=False,
+                         init_weights=tmp_path / "nonexistent.pt")
+    assert more.epochs_done == 2 and more.extra["init_weights"] == init
+
+
+def test_init_weights_of_another_architecture_is_a_clear_error(tmp_path: Path) -> None:
+    from sgm_odometry.errors import ModelError
+    from sgm_odometry.matching.training import train_matcher
+
+    train, val = [instance_sequence(10, 10)], [instance_sequence(11, 6)]
+    src = train_matcher(tiny_config(), train, val, tmp_path / "src", epochs=1, seed=0, progress=False)
+    other = config_from_dict({**tiny_config().model_dump(mode="python"), "matching": {"gcn_dims": [16, 16, 64]}})
+    with pytest.raises(ModelError, match="architecture .* differs"):
+        train_matcher(other, train, val, tmp_path / "b", epochs=1, progress=False, init_weights=src.weights_path)
+    with pytest.raises(ModelError, match="not found"):
+        train_matcher(tiny_config(), train, val, tmp_path / "c", epochs=1, progress=False,
+                      init_weights=tmp_path / "missing.pt")
+
+
+def test_cli_init_weights_for_the_matcher(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sgm_odometry.cli.app import main
+
+    for seq in ("00", "06"):
+        _write_blob_kitti(tmp_path / "data", seq, 6)
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("training:\n  threads: 1\n  batch_size: 4\n  min_gt_matches: 2\n"
+                   "matching:\n  gcn_dims: [8, 8, 16]\n  shape_mlp_dims: [8]\n  tnet: false\n  attention_heads: 2\n")
+    common = ["--data", str(tmp_path / "data"), "--epochs", "1", "--train-sequences", "00", "--val-sequences", "06",
+              "--frame-stride", "1", "--pairs-per-epoch", "4", "--val-pairs", "2", "--cache", str(tmp_path / "cache"),
+              "--config", str(cfg)]
+    assert main(["train", *common, "--out", str(tmp_path / "a"), "--json", str(tmp_path / "a.json")]) == 0
+    assert json.loads((tmp_path / "a.json").read_text())["init_weights"] is None
+    w = tmp_path / "a" / "deepsgm.pt"
+    assert main(["train", "matcher", *common, "--out", str(tmp_path / "b"), "--init-weights", str(w),
+                 "--json", str(tmp_path / "b.json")]) == 0
+    js = json.loads((tmp_path / "b.json").read_text())
+    assert js["init_weights"]["path"] == str(w) and js["init_weights"]["source_epoch"] == 1
+    capsys.readouterr()
+    rc = main(["train", *common, "--out", str(tmp_path / "c"), "--init-weights", str(SHIPPED)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "architecture" in err and "differs" in err and len(err.strip().splitlines()) == 1
