@@ -149,6 +149,7 @@ backend:
   loop_kernel: cauchy
   loop_kernel_param: 3.0
   final_batch: true
+  write_interval_s: 30.0
 loop_closure:
   enabled: true
   keyframe_distance_m: 2.0

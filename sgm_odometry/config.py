@@ -233,6 +233,9 @@ class BackendConfig(_Strict):
     loop_kernel: Literal["cauchy", "huber", "none"] = Field("cauchy", description="robust kernel on loop edges")
     loop_kernel_param: float = Field(3.0, gt=0.0, description="robust kernel width (whitened units; k=1 rejected true loops in tests)")
     final_batch: bool = Field(True, description="run a batch Levenberg-Marquardt pass at the end of the run")
+    write_interval_s: float = Field(
+        30.0, ge=0.0, description="during a run, rewrite the optimised pose files after an accepted loop at most this often (always at the end; 0: after every accepted loop)"
+    )
 
 
 class MatchingConfig(_Strict):

@@ -377,6 +377,7 @@ def run_sequence(
     if state is not None:
         positions = {int(f): p[:3, 3].copy() for f, p in zip(state.frame_indices, state.poses_lidar)}
     t0 = time.perf_counter()
+    last_opt_write = -np.inf  # when the optimised pose files were last rewritten
     interrupted = False
     prefetch: FrontendPrefetch | None = None
     if config.frontend.prefetch_worker and workers:
@@ -412,9 +413,14 @@ def run_sequence(
                 )
                 rejected += not d.accepted
             if res.loops and any(d.accepted for d in res.loops):
-                opt = pipeline.optimised_trajectory()
-                if opt is not None:
-                    writer.write_optimised(*opt)
+                # the whole optimised trajectory is rewritten (~0.1 s at 4500 frames): at most every
+                # backend.write_interval_s, and at the end (also after Ctrl-C)
+                now = time.perf_counter()
+                if now - last_opt_write >= config.backend.write_interval_s:
+                    opt = pipeline.optimised_trajectory()
+                    if opt is not None:
+                        writer.write_optimised(*opt)
+                    last_opt_write = now
             fallback += res.path == "kiss_icp"
             totals_ms.append(res.times_ms.get("total", 0.0))
             positions[frame] = res.T_world_lidar[:3, 3].copy()  # 24 B per frame, for drawing loop edges
