@@ -149,8 +149,10 @@ class KissOdometry:
         if pts.ndim != 2 or pts.shape[1] < 3:
             raise RegistrationError(f"KISS-ICP needs (N, 3+) points, got shape {pts.shape}")
         xyz = np.ascontiguousarray(pts[:, :3], dtype=np.float64)
-        keep = np.isfinite(xyz).all(axis=1)
-        xyz = xyz[keep]
+        keep: NDArray[np.bool_] | slice = slice(None)  # a clean scan (the usual case) is not copied again
+        if not np.isfinite(xyz).all():
+            keep = np.isfinite(xyz).all(axis=1)
+            xyz = xyz[keep]
         if self._correct_kitti is not None and xyz.shape[0]:
             xyz = self._correct_kitti(xyz)
         ts = np.zeros(0, dtype=np.float64)
