@@ -165,3 +165,16 @@ def test_max_iterations_bounds_icp_and_default_equals_kiss(sequence):
     assert _err(full.T_world_lidar, gt[6])[0] < 0.05
     again = odo.estimate(scans[6], initial_guess=guess, max_iterations=1)  # cached Registration, same result
     np.testing.assert_allclose(one.T_world_lidar, again.T_world_lidar, atol=1e-6)
+
+
+def test_non_finite_points_are_dropped_before_registration(sequence):
+    scans, _ = sequence
+    clean, dirty = KissOdometry(CFG), KissOdometry(CFG)
+    for k, s in enumerate(scans[:4]):
+        d = np.array(s, copy=True)
+        d[::50, k % 3] = np.nan  # every 50th point has a NaN coordinate
+        a, b = clean.estimate(s[np.isfinite(d).all(axis=1)]), dirty.estimate(d)
+        assert len(b.frame_downsample) == len(a.frame_downsample) and np.isfinite(b.frame_downsample).all()
+        np.testing.assert_allclose(b.T_world_lidar, a.T_world_lidar, atol=1e-9)
+        clean.commit(a)
+        dirty.commit(b)
