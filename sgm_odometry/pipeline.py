@@ -367,7 +367,17 @@ class SlamPipeline:
                                           steps=steps)
                 dev = se3_inverse(T_init) @ est.T_world_lidar
                 dt, dr = float(np.linalg.norm(dev[:3, 3])), _rot_deg(dev)
-                if dt <= fe.max_coarse_fine_translation_m and dr <= fe.max_coarse_fine_rotation_deg:
+                back = se3_inverse(T_pred) @ est.T_world_lidar
+                bt, br = float(np.linalg.norm(back[:3, 3])), _rot_deg(back)
+                if seed is T_init and bt <= fe.seed_agree_translation_m and br <= fe.seed_agree_rotation_deg:
+                    # the instance estimate disagreed with the motion model, but ICP from it came back to the
+                    # prediction: the motion model had not broken (the instances were ambiguous, e.g. a regular row
+                    # of poles); ICP from the prediction is KISS-ICP's own result (sim KITTI-00 frame 1277: 16/16
+                    # inliers 1.5 m off, ICP from there ended 4 cm from KISS-ICP's pose and the error stayed)
+                    reason = (f"instance estimate off the motion model ({pt:.2f} m, {pr:.1f} deg) but ICP from it "
+                              f"returned to the prediction ({bt:.2f} m): ICP from the prediction")
+                    est = self._kiss.estimate(scan.points, steps=steps)
+                elif dt <= fe.max_coarse_fine_translation_m and dr <= fe.max_coarse_fine_rotation_deg:
                     path = PATH_DEEPSGM
                 else:
                     reason = f"ICP left the instance estimate ({dt:.2f} m, {dr:.1f} deg)"

@@ -242,3 +242,29 @@ def test_keyframes_reuse_the_odometry_voxelisation_and_the_front_end_encoding(si
     # KISS-ICP voxelises before its range crop: at most a few points at the 60 m border differ
     assert abs(len(kfs[-1].scan_xyz_m) - len(own)) <= 0.01 * len(own)
     assert np.linalg.norm(kfs[-1].scan_xyz_m, axis=1).max() <= cfg.loop_closure.scan_max_range_m
+
+
+def test_an_ambiguous_instance_estimate_does_not_override_an_intact_motion_model(sim_root: Path) -> None:
+    """An instance estimate 1.5 m off the prediction with many inliers seeds ICP, ICP comes back to the
+    prediction: the pose is KISS-ICP's own (ICP from the prediction), not the slightly different optimum
+    reached from the wrong seed."""
+    from dataclasses import replace
+
+    from sgm_odometry.pipeline import Frontend, SlamPipeline
+
+    ds = KittiDataset(sim_root, "00")
+    cfg = config_from_dict({"frontend": {"use_matcher": False}})
+    plain, tested = SlamPipeline(cfg), SlamPipeline(cfg)
+    front = Frontend(cfg)
+    for f in range(6):
+        scan = ds.scan(f)
+        a = plain.process(scan)
+        fr = front(scan)
+        if f == 4:  # the true motion 3 -> 4, shifted 1.5 m sideways: wrong, but "supported" by 20 inliers
+            T = np.linalg.inv(a.T_world_prev) @ a.T_world_lidar
+            T[:3, 3] += (0.0, 1.5, 0.0)
+            fr = replace(fr, T_prev_curr=T, reason="", n_matches=20, n_inliers=20)
+        b = tested.process(scan, fr)
+        if f == 4:
+            assert "returned to the prediction" in b.reason, b.reason
+        np.testing.assert_allclose(b.T_world_lidar, a.T_world_lidar, atol=1e-9)
