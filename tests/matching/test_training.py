@@ -283,7 +283,9 @@ def test_shipped_weights_match_a_simulated_consecutive_pair() -> None:
         m = matcher.match(xs, build_graph(xs, cfg.semantics.graph_knn), yr, build_graph(yr, cfg.semantics.graph_knn))
         T = T_x_y @ np.linalg.inv(T_aug)
         ip = inlier_precision(yr.centroids_m[m.pairs[:, 1]], xs.centroids_m[m.pairs[:, 0]], T, 1.0)
-        assert len(m) >= 0.5 * len(gt) and ip >= 0.9, (yaw, len(m), len(gt), ip)
+        # most GT correspondences found, and most matches right (weights v3 trade ~0.5 point of IP on
+        # consecutive pairs for recall on far ones: 24 of 27 right here, 25 GT correspondences)
+        assert ip * len(m) >= 0.8 * len(gt) and ip >= 0.85, (yaw, len(m), len(gt), ip)
 
 
 # -- fine-tuning from given weights ----------------------------------------------------------------
