@@ -237,14 +237,20 @@ def _write_blob_kitti(root: Path, seq: str, n: int) -> None:
         write_label(d / "labels" / f"{i:06d}.label", s.semantic_raw, s.instance_id)
 
 
-def test_cli_trains_on_kitti_layout(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from sgm_odometry.cli.app import main
-
+def _tiny_cli_setup(tmp_path: Path) -> Path:
+    """Blob KITTI sequences 00 and 06 under tmp_path/data and a tiny-network config; returns the config path."""
     for seq in ("00", "06"):
         _write_blob_kitti(tmp_path / "data", seq, 6)
     cfg = tmp_path / "c.yaml"
     cfg.write_text("training:\n  threads: 1\n  batch_size: 4\n  min_gt_matches: 2\n"
                    "matching:\n  gcn_dims: [8, 8, 16]\n  shape_mlp_dims: [8]\n  tnet: false\n  attention_heads: 2\n")
+    return cfg
+
+
+def test_cli_trains_on_kitti_layout(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from sgm_odometry.cli.app import main
+
+    cfg = _tiny_cli_setup(tmp_path)
     out = tmp_path / "run"
     rc = main(["train", "--data", str(tmp_path / "data"), "--out", str(out), "--epochs", "1", "--train-sequences", "00",
                "--val-sequences", "06", "--frame-stride", "1", "--pairs-per-epoch", "4", "--val-pairs", "2",
@@ -347,11 +353,7 @@ def test_init_weights_of_another_architecture_is_a_clear_error(tmp_path: Path) -
 def test_cli_init_weights_for_the_matcher(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from sgm_odometry.cli.app import main
 
-    for seq in ("00", "06"):
-        _write_blob_kitti(tmp_path / "data", seq, 6)
-    cfg = tmp_path / "c.yaml"
-    cfg.write_text("training:\n  threads: 1\n  batch_size: 4\n  min_gt_matches: 2\n"
-                   "matching:\n  gcn_dims: [8, 8, 16]\n  shape_mlp_dims: [8]\n  tnet: false\n  attention_heads: 2\n")
+    cfg = _tiny_cli_setup(tmp_path)
     common = ["--data", str(tmp_path / "data"), "--epochs", "1", "--train-sequences", "00", "--val-sequences", "06",
               "--frame-stride", "1", "--pairs-per-epoch", "4", "--val-pairs", "2", "--cache", str(tmp_path / "cache"),
               "--config", str(cfg)]
