@@ -239,6 +239,10 @@ simulation:
   range_noise_sigma_m: 0.02
   dropout_prob: 0.005
   detection_range_m: 62.0
+  foliage_depth_m: 0.08
+  grass_depth_m: 0.01
+  dark_returns: true
+  intensity_floor_power: 0.2
   ray_threads: 0
 training:
   seed: 0

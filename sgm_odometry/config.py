@@ -448,6 +448,22 @@ class SimulationConfig(_Strict):
     range_noise_sigma_m: float = Field(0.02, ge=0.0, le=1.0, description="Gaussian range noise")
     dropout_prob: float = Field(0.005, ge=0.0, lt=1.0, description="random loss of returns")
     detection_range_m: float = Field(62.0, gt=0.0, description="range of 50 % detection for reflectivity 0.3 head-on")
+    foliage_depth_m: float = Field(
+        0.08, ge=0.0, le=1.0, description="vegetation returns come from an exponential depth of this mean inside the "
+        "foliage (rough leaf volumes, not surfaces; 0: off)"
+    )
+    grass_depth_m: float = Field(
+        0.01, ge=0.0, le=0.2, description="terrain (grass) returns come from an exponential depth of this mean below "
+        "the top of the grass, normal to the ground (0: off)"
+    )
+    dark_returns: bool = Field(
+        True, description="some returns read intensity 0, with a per-material probability measured on real scans "
+        "(specular car paint: about half)"
+    )
+    intensity_floor_power: float = Field(
+        0.2, ge=0.0, description="weak returns (Lambertian received power near this, 1 = reflectivity 0.3 head-on "
+        "at detection_range_m) read intensity 0, as far grazing road does on real scans (0: off)"
+    )
     ray_threads: int = Field(0, ge=0, description="ray-casting threads (0: all cores)")
 
 

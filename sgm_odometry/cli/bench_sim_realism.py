@@ -7,7 +7,10 @@ over consecutive frames (ray casting + labels, no disk, tile generation included
 Figures: points per scan, ring count (rings found from the azimuth wrap, the way the scans are stored),
 per-class and grouped point fractions vs the ``content`` table of semantic-kitti.yaml, range median /
 share beyond 50 m / maximum, instances per class per scan (sgm_odometry.semantics.extract_instances with
-the default semantics config), generation speed.
+the default semantics config), generation speed, and per class of SURFACE_CLASSES the surface roughness
+(median over points 3-20 m away of the local plane residual: square root of the smallest eigenvalue of the
+covariance of the 12 nearest points [cm]) and the share of points with intensity 0. These two are what a
+segmenter trained on the simulator can tell vegetation from walls and fences and cars from the rest by.
 """
 
 from __future__ import annotations
@@ -28,6 +31,9 @@ GROUPS: dict[str, tuple[int, ...]] = {
 # targets of issue 3: relative tolerance on the grouped content (poles+signs: factor 3)
 TOLERANCE = {"ground": ("rel", 0.5), "structure": ("rel", 0.5), "vegetation+trunk": ("rel", 0.5), "vehicles": ("rel", 0.5),
              "poles+signs": ("factor", 3.0)}
+
+#: train classes whose surface roughness and zero-intensity share are reported
+SURFACE_CLASSES = ("car", "road", "sidewalk", "building", "fence", "vegetation", "trunk", "terrain", "pole")
 
 REAL_FRAMES = [
     ("07", 0, "segnet4d/demo_data/velodyne/000000.bin", "segnet4d/demo_data/labels/000000.label"),
@@ -62,6 +68,33 @@ def _rings(points: Any) -> int:
     return int(np.count_nonzero(starts) + 1)
 
 
+def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[str, float]]:
+    """Per class of SURFACE_CLASSES: roughness median [cm] (points 3-20 m away, every 5th) and intensity-0 share."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    xyz = points[:, :3].astype(np.float64)
+    r = np.linalg.norm(xyz, axis=1)
+    sel = np.flatnonzero((r > 3.0) & (r < 20.0))[::5]
+    rough = np.full(len(points), np.nan)
+    if sel.size:
+        _, nn = cKDTree(xyz).query(xyz[sel], k=12)
+        nb = xyz[nn] - xyz[nn].mean(axis=1, keepdims=True)
+        ev = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", nb, nb) / 12.0)
+        rough[sel] = np.sqrt(np.maximum(ev[:, 0], 0.0)) * 100.0
+    ids = {v: k for k, v in names.items()}
+    out: dict[str, dict[str, float]] = {}
+    for name in SURFACE_CLASSES:
+        m = train == ids[name]
+        if np.count_nonzero(m) < 50:
+            continue
+        rv = rough[m]
+        rv = rv[np.isfinite(rv)]
+        out[name] = {"roughness_cm": float(np.median(rv)) if rv.size >= 20 else float("nan"),
+                     "zero_intensity": float(np.mean(points[m, 3] == 0.0))}
+    return out
+
+
 def _stats(scan: Any, sem_cfg: Any, extract: Any) -> dict[str, Any]:
     import numpy as np
 
@@ -79,6 +112,7 @@ def _stats(scan: Any, sem_cfg: Any, extract: Any) -> dict[str, Any]:
         "points": int(len(pts)), "rings": _rings(pts), "range_median_m": float(np.median(r)),
         "pct_beyond_50m": 100.0 * float(np.mean(r > 50.0)), "range_max_m": float(r.max()),
         "intensity_mean": float(pts[:, 3].mean()), "class_fractions": per_class, "group_fractions": groups,
+        "surface": _surface(pts, train, lm.train_names),
     }
     if extract is not None:
         inst = extract(scan, sem_cfg)
@@ -100,6 +134,13 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     s["group_fractions"] = {g: agg([r["group_fractions"][g] for r in rows]) for g in GROUPS}
     names = sorted({k for r in rows for k in r["class_fractions"]})
     s["class_fractions"] = {k: agg([r["class_fractions"].get(k, 0.0) for r in rows]) for k in names}
+    surf: dict[str, Any] = {}
+    for name in SURFACE_CLASSES:
+        for key in ("roughness_cm", "zero_intensity"):
+            vals = [r["surface"][name][key] for r in rows if name in r["surface"] and np.isfinite(r["surface"][name][key])]
+            if vals:
+                surf.setdefault(name, {})[key] = agg(vals)
+    s["surface"] = surf
     if "instances" in rows[0]:
         cls = list(rows[0]["instances"])
         s["instances"] = {k: agg([r["instances"][k] for r in rows]) for k in cls}
@@ -191,6 +232,12 @@ def run(args: argparse.Namespace) -> int:
               f"{content[g]:8.4f}  {'yes' if verdict[g] else 'NO'}")
     for name in sorted(set(simu["class_fractions"]) | set(real["class_fractions"] if real else [])):
         print(f"{'  ' + name:28s} {cell(real, 'class_fractions', '.4f', name):34s} {cell(simu, 'class_fractions', '.4f', name):34s}")
+    print("surface per class (roughness: local plane residual [cm], points 3-20 m; zero: share of intensity-0 points):")
+    for name in SURFACE_CLASSES:
+        for key, fmt in (("roughness_cm", ".2f"), ("zero_intensity", ".2f")):
+            print(f"{'  ' + name + (' roughness' if key == 'roughness_cm' else ' zero int.'):28s} "
+                  f"{cell(real.get('surface', {}).get(name) if real else None, key, fmt):34s} "
+                  f"{cell(simu['surface'].get(name), key, fmt):34s}")
     if "instances" in simu:
         print("instances per scan (semantics.extract_instances, default config):")
         for name in simu["instances"]:

@@ -114,24 +114,36 @@ def jitter_directions(dirs: NDArray[np.float32], sigma_deg: float, rng: np.rando
     return out
 
 
+def received_power(range_m: NDArray[np.float32], reflectivity: NDArray[np.float32], cos_incidence: NDArray[np.float32],
+                   sensor: HDL64E, incidence_exponent: float = 0.25, min_cos: float = 0.3) -> NDArray[np.float32]:
+    """(N,) received power of hits, 1 = reflectivity 0.3 head-on at ``detection_range_m``.
+
+    Power ~ |reflectivity| * max(cos(incidence), min_cos)^incidence_exponent / range^2. For detection incidence
+    matters little (the defaults: real KITTI asphalt returns at 2 deg grazing out to ~45 m); the intensity
+    reading falls like a Lambertian surface's (exponent 1, no floor), see :func:`intensity_from_reflectivity`.
+    """
+    reflectivity = np.abs(reflectivity)
+    power = (np.maximum(reflectivity, 0.02) / 0.3) * np.clip(cos_incidence, min_cos, 1.0) ** incidence_exponent
+    return (power * (sensor.detection_range_m / np.maximum(range_m, 0.1)) ** 2).astype(np.float32)
+
+
 def detection_mask(
     range_m: NDArray[np.float32],
     reflectivity: NDArray[np.float32],
     cos_incidence: NDArray[np.float32],
     sensor: HDL64E,
     rng: np.random.Generator,
+    power: NDArray[np.float32] | None = None,
 ) -> NDArray[np.bool_]:
     """Which hits return a point: random dropouts plus a soft detection threshold on received power.
 
-    Received power ~ reflectivity * cos(incidence)^0.25 / range^2, normalised so that reflectivity 0.3 head-on
-    at ``detection_range_m`` is detected half of the time. Negative reflectivity marks glass (car windows),
-    which returns only with probability GLASS_RETURN_PROB. All inputs (N,); returns (N,) bool.
+    Received power (:func:`received_power`, or ``power`` if given) is normalised so that reflectivity 0.3
+    head-on at ``detection_range_m`` is detected half of the time. Negative reflectivity marks glass (car
+    windows), which returns only with probability GLASS_RETURN_PROB. All inputs (N,); returns (N,) bool.
     """
     glass = reflectivity < 0
-    reflectivity = np.abs(reflectivity)
-    # incidence matters little (real KITTI asphalt returns at 2 deg grazing out to ~45 m)
-    power = (np.maximum(reflectivity, 0.02) / 0.3) * np.clip(cos_incidence, 0.3, 1.0) ** 0.25
-    power = power * (sensor.detection_range_m / np.maximum(range_m, 0.1)) ** 2
+    if power is None:
+        power = received_power(range_m, reflectivity, cos_incidence, sensor)
     p_detect = 1.0 / (1.0 + np.exp(-(np.log(power)) / 0.2))
     u = rng.random(range_m.shape[0], dtype=np.float32)
     p_detect = np.where(glass, p_detect * GLASS_RETURN_PROB, p_detect)
@@ -140,11 +152,42 @@ def detection_mask(
 
 
 def intensity_from_reflectivity(
-    reflectivity: NDArray[np.float32], cos_incidence: NDArray[np.float32], rng: np.random.Generator
+    reflectivity: NDArray[np.float32], cos_incidence: NDArray[np.float32], rng: np.random.Generator,
+    dark_prob: NDArray[np.float32] | None = None, power: NDArray[np.float32] | None = None, floor_power: float = 0.0,
 ) -> NDArray[np.float32]:
-    """KITTI-like intensity in [0, 1], quantised to 0.01: material reflectivity, mild incidence falloff, noise."""
+    """KITTI-like intensity in [0, 1], quantised to 0.01: material reflectivity, mild incidence falloff, noise.
+
+    Real HDL-64E returns often read intensity 0 although they are detected (on the labelled SemanticKITTI
+    frames: 54 % of car points, ~20 % of trunk and pole points, ~5 % of building and road points close by,
+    ~80 % of the road beyond 30 m). Two causes are modelled:
+
+    - ``dark_prob`` (N,): per-hit probability of a dark return (specular car paint, dark bark and metal); the
+      material's reflectivity is that of its other returns;
+    - ``power`` (N,) with ``floor_power`` > 0: weak returns read 0 with probability
+      ``1 / (1 + (power / floor_power)^4)`` (Lambertian received power, ``received_power(...,
+      incidence_exponent=1, min_cos=0)``, below the intensity floor: far, grazing road).
+    """
     n = reflectivity.shape[0]
     reflectivity = np.abs(reflectivity)
+    dark = np.zeros(n, dtype=bool)
+    if dark_prob is not None:
+        dp = np.clip(np.asarray(dark_prob, dtype=np.float32), 0.0, 0.95)
+        dark = rng.random(n, dtype=np.float32) < dp
     noise = rng.standard_normal(n, dtype=np.float32) * np.float32(0.05)
     val = reflectivity * (np.float32(0.85) + np.float32(0.25) * np.clip(cos_incidence, 0.0, 1.0)) + noise
+    if power is not None and floor_power > 0:
+        ratio = np.maximum(np.asarray(power, dtype=np.float32), np.float32(1e-6)) / np.float32(floor_power)
+        dark |= rng.random(n, dtype=np.float32) < np.float32(1.0) / (np.float32(1.0) + ratio ** 4)
+    val[dark] = 0.0
     return np.round(np.clip(val, 0.0, 0.99), 2).astype(np.float32)
+
+
+def foliage_depth(n: int, mean_m: float, rng: np.random.Generator) -> NDArray[np.float32]:
+    """(n,) extra range [m] of returns from foliage: rays enter a crown or hedge before a leaf returns them.
+
+    Exponential with mean ``mean_m`` (a homogeneous leaf volume), so vegetation is rough at the centimetre
+    scale like real vegetation (local plane residual of real SemanticKITTI vegetation ~2x that of walls).
+    """
+    if mean_m <= 0 or n == 0:
+        return np.zeros(n, dtype=np.float32)
+    return rng.exponential(mean_m, n).astype(np.float32)

@@ -23,11 +23,21 @@ from sgm_odometry.simulation.sensor import (
     GLASS_RETURN_PROB,
     HDL64E,
     detection_mask,
+    foliage_depth,
     intensity_from_reflectivity,
     jitter_directions,
     ray_grid,
+    received_power,
 )
-from sgm_odometry.simulation.world import GROUND_CLASSES, REFLECTIVITY, World, build_road_network
+from sgm_odometry.simulation.world import (
+    DARK_RETURN_PROB,
+    GROUND_CLASSES,
+    REFLECTIVITY,
+    TERRAIN,
+    VEGETATION,
+    World,
+    build_road_network,
+)
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +56,10 @@ class SimSettings:
     range_noise_sigma_m: float = 0.02
     dropout_prob: float = 0.005
     detection_range_m: float = 62.0
+    foliage_depth_m: float = 0.08
+    grass_depth_m: float = 0.01
+    dark_returns: bool = True
+    intensity_floor_power: float = 0.2
     ray_threads: int = 0
 
     @staticmethod
@@ -266,9 +280,18 @@ class LidarSimulator:
             refl_v[g] = _refl_lut()[gc]
         keep = detection_mask(t, refl_v, cos_inc, self.sensor, rng)
         idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v = (a[keep] for a in (idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v))
+        veg = np.flatnonzero(sem_v == VEGETATION) if self.settings.foliage_depth_m > 0 else np.zeros(0, dtype=np.int64)
+        if veg.size:  # leaf volumes return from inside, not from a surface
+            t[veg] += foliage_depth(veg.size, self.settings.foliage_depth_m, rng)
+        grass = np.flatnonzero(sem_v == TERRAIN) if self.settings.grass_depth_m > 0 else np.zeros(0, dtype=np.int64)
+        if grass.size:  # grass blades end at random heights below the top: a depth normal to the ground
+            t[grass] += foliage_depth(grass.size, self.settings.grass_depth_m, rng) / np.maximum(cos_inc[grass], 0.1)
         r = t + rng.standard_normal(t.shape[0], dtype=np.float32) * np.float32(self.sensor.range_noise_sigma_m)
         xyz = d_loc * r[:, None]
-        inten = intensity_from_reflectivity(refl_v, cos_inc, rng)
+        lambert = received_power(t, refl_v, cos_inc, self.sensor, incidence_exponent=1.0, min_cos=0.0)
+        inten = intensity_from_reflectivity(refl_v, cos_inc, rng,
+                                            dark_prob=_dark_lut()[sem_v] if self.settings.dark_returns else None,
+                                            power=lambert, floor_power=self.settings.intensity_floor_power)
         far = r > self.settings.label_max_range_m
         sem_v[far] = 0
         inst_v[far] = 0
@@ -329,3 +352,17 @@ def _refl_lut() -> NDArray[np.float32]:
             lut[k] = v
         _LUT = lut
     return _LUT
+
+
+_DARK_LUT: NDArray[np.float32] | None = None
+
+
+def _dark_lut() -> NDArray[np.float32]:
+    """(65536,) dark-return probability per raw semantic id (world.DARK_RETURN_PROB; 0 for other ids)."""
+    global _DARK_LUT
+    if _DARK_LUT is None:
+        lut = np.zeros(1 << 16, dtype=np.float32)
+        for k, v in DARK_RETURN_PROB.items():
+            lut[k] = v
+        _DARK_LUT = lut
+    return _DARK_LUT

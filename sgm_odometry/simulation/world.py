@@ -41,11 +41,21 @@ BUILDING, FENCE, OTHER_STRUCTURE, VEGETATION, TRUNK, POLE, SIGN = 50, 51, 52, 70
 CAR, BICYCLE, TRUCK, OTHER_VEHICLE, PERSON, OTHER_OBJECT = 10, 11, 18, 20, 30, 99
 MOVING_CAR, MOVING_BICYCLIST, MOVING_PERSON, MOVING_TRUCK, MOVING_OTHER_VEHICLE = 252, 253, 254, 258, 259
 
-# material reflectivity per class (means measured on real SemanticKITTI intensities, see sensor.py)
+# material reflectivity per class (means measured on real SemanticKITTI intensities, see sensor.py; car, trunk
+# and pole: means of their non-zero intensities, the zeros come from DARK_RETURN_PROB)
 REFLECTIVITY: dict[int, float] = {
     ROAD: 0.24, PARKING: 0.29, SIDEWALK: 0.30, OTHER_GROUND: 0.30, TERRAIN: 0.33, BUILDING: 0.36, FENCE: 0.32,
-    OTHER_STRUCTURE: 0.35, VEGETATION: 0.34, TRUNK: 0.28, POLE: 0.26, SIGN: 0.75, CAR: 0.16, BICYCLE: 0.35,
+    OTHER_STRUCTURE: 0.35, VEGETATION: 0.34, TRUNK: 0.30, POLE: 0.30, SIGN: 0.75, CAR: 0.24, BICYCLE: 0.35,
     TRUCK: 0.28, OTHER_VEHICLE: 0.24, PERSON: 0.42, OTHER_OBJECT: 0.32,
+}
+# probability that a return of the material reads intensity 0 although it is detected (fractions of zero
+# intensities within 20 m on the labelled real SemanticKITTI frames: specular car paint, dark bark, metal poles);
+# see sensor.intensity_from_reflectivity. Moving objects use their static class's value.
+DARK_RETURN_PROB: dict[int, float] = {
+    ROAD: 0.04, PARKING: 0.03, SIDEWALK: 0.02, OTHER_GROUND: 0.02, TERRAIN: 0.0, BUILDING: 0.05, FENCE: 0.02,
+    OTHER_STRUCTURE: 0.05, VEGETATION: 0.02, TRUNK: 0.18, POLE: 0.2, SIGN: 0.1, CAR: 0.55, BICYCLE: 0.08,
+    TRUCK: 0.12, OTHER_VEHICLE: 0.12, PERSON: 0.01, OTHER_OBJECT: 0.05,
+    MOVING_CAR: 0.55, MOVING_BICYCLIST: 0.08, MOVING_PERSON: 0.01, MOVING_TRUCK: 0.12, MOVING_OTHER_VEHICLE: 0.12,
 }
 GROUND_CLASSES = np.array([ROAD, PARKING, SIDEWALK, OTHER_GROUND, TERRAIN], dtype=np.uint16)
 _RASTER_CODES = {ROAD: 0, PARKING: 1, SIDEWALK: 2, OTHER_GROUND: 3, TERRAIN: 4}
