@@ -28,7 +28,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _ensure_simulated(root: Path, route_name: str, frames: int | None, seed: int, config: Any) -> None:
-    from sgm_odometry.datasets.synthetic import simulation_metadata
+    from sgm_odometry.datasets.synthetic import simulation_metadata, simulator_code_hash
     from sgm_odometry.io.provenance import read_simulation_marker, write_simulation_marker
     from sgm_odometry.simulation import LidarSimulator, SimSettings, make_route, write_sequence
 
@@ -36,14 +36,20 @@ def _ensure_simulated(root: Path, route_name: str, frames: int | None, seed: int
     route = make_route(route_name, None, frames=None, seed=seed)
     need = len(route) if frames is None else min(frames, len(route))
     have = len(list((seq / "velodyne").glob("*.bin"))) if (seq / "velodyne").is_dir() else 0
+    why = "not there yet"
     if have >= need and (root / "poses" / "00.txt").is_file():
-        print(f"demo data: {seq} ({have} frames, simulated earlier)")
-        if read_simulation_marker(seq) is None:  # simulated by a version that wrote no marker
-            write_simulation_marker(seq, {**simulation_metadata(route_name, seed, have), "note": "marker added by the demo"})
-        return
+        marker = read_simulation_marker(seq)
+        old = (marker or {}).get("simulator_code_hash")
+        if old is None or old == simulator_code_hash() and marker.get("seed") in (None, seed):
+            print(f"demo data: {seq} ({have} frames, simulated earlier)")
+            if marker is None:  # simulated by a version that wrote no marker
+                write_simulation_marker(seq, {**simulation_metadata(route_name, seed, have), "note": "marker added by the demo"})
+            return
+        why = (f"simulated by another simulator version ({old}, now {simulator_code_hash()})" if old != simulator_code_hash()
+               else f"simulated with seed {marker.get('seed')}")
     from tqdm import tqdm
 
-    print(f"demo data: simulating route {route_name!r} ({len(route)} frames, seed {seed}) into {seq}")
+    print(f"demo data: simulating route {route_name!r} ({len(route)} frames, seed {seed}) into {seq} ({why})")
     sim = LidarSimulator(route, seed=seed, settings=SimSettings.from_config(getattr(config, "simulation", None)))
     with tqdm(total=len(route), unit="scan", desc="simulate", disable=None) as bar:
         seq_dir = write_sequence(sim, root, "00", overwrite=True, progress=bar.update)
