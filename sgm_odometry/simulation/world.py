@@ -488,8 +488,12 @@ class World:
                                                  REFLECTIVITY[BUILDING] * refl_jit[ok2])])
             return mb
         if name == "fence":
-            length, h = 6 + 10 * u[:, 0], 1.0 + 0.9 * u[:, 1]
-            return boxes(np.c_[p.xy, z_t], np.c_[length, np.full(m, 0.08), h], p.yaw, FENCE, self._sid(ids),
+            # SemanticKITTI's fence class also holds low walls and crash barriers along the road: 40 % of them
+            low = u[:, 2] < 0.4
+            length = 6 + 10 * u[:, 0]
+            h = np.where(low, 0.4 + 0.6 * u[:, 1], 1.0 + 0.9 * u[:, 1])
+            thick = np.where(low, 0.12 + 0.2 * u[:, 3], 0.08)
+            return boxes(np.c_[p.xy, z_t], np.c_[length, thick, h], p.yaw, FENCE, self._sid(ids),
                          REFLECTIVITY[FENCE] * refl_jit)
         if name == "hedge":
             length, h, w = 4 + 7 * u[:, 0], 1.1 + 1.1 * u[:, 1], 0.8 + 0.6 * u[:, 2]
