@@ -39,13 +39,13 @@ def _ensure_simulated(root: Path, route_name: str, frames: int | None, seed: int
     why = "not there yet"
     if have >= need and (root / "poses" / "00.txt").is_file():
         marker = read_simulation_marker(seq)
-        old = (marker or {}).get("simulator_code_hash")
-        if old is None or old == simulator_code_hash() and marker.get("seed") in (None, seed):
+        old, now = (marker or {}).get("simulator_code_hash"), simulator_code_hash()
+        if old is None or (old == now and marker.get("seed") in (None, seed)):  # None: an older marker, kept
             print(f"demo data: {seq} ({have} frames, simulated earlier)")
             if marker is None:  # simulated by a version that wrote no marker
                 write_simulation_marker(seq, {**simulation_metadata(route_name, seed, have), "note": "marker added by the demo"})
             return
-        why = (f"simulated by another simulator version ({old}, now {simulator_code_hash()})" if old != simulator_code_hash()
+        why = (f"simulated by another simulator version ({old}, now {now})" if old != now
                else f"simulated with seed {marker.get('seed')}")
     from tqdm import tqdm
 

@@ -299,7 +299,6 @@ def init_from_weights(model: DeepSGM, path: Path | str, class_names: tuple[str, 
             "source_seed": src.get("seed"), "optimizer": "fresh (Adam state, learning-rate schedule and epochs restart)"}
 
 
-
 @dataclass
 class TrainResult:
     """Outcome of :func:`train_matcher`.

@@ -133,17 +133,15 @@ def detection_mask(
     cos_incidence: NDArray[np.float32],
     sensor: HDL64E,
     rng: np.random.Generator,
-    power: NDArray[np.float32] | None = None,
 ) -> NDArray[np.bool_]:
     """Which hits return a point: random dropouts plus a soft detection threshold on received power.
 
-    Received power (:func:`received_power`, or ``power`` if given) is normalised so that reflectivity 0.3
-    head-on at ``detection_range_m`` is detected half of the time. Negative reflectivity marks glass (car
+    Received power (:func:`received_power`) is normalised so that reflectivity 0.3 head-on at
+    ``detection_range_m`` is detected half of the time. Negative reflectivity marks glass (car
     windows), which returns only with probability GLASS_RETURN_PROB. All inputs (N,); returns (N,) bool.
     """
     glass = reflectivity < 0
-    if power is None:
-        power = received_power(range_m, reflectivity, cos_incidence, sensor)
+    power = received_power(range_m, reflectivity, cos_incidence, sensor)
     p_detect = 1.0 / (1.0 + np.exp(-(np.log(power)) / 0.2))
     u = rng.random(range_m.shape[0], dtype=np.float32)
     p_detect = np.where(glass, p_detect * GLASS_RETURN_PROB, p_detect)

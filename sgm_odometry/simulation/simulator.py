@@ -10,6 +10,7 @@ tile neighbourhoods are held; a 4541-frame KITTI-00 route never holds more than 
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -280,11 +281,11 @@ class LidarSimulator:
             refl_v[g] = _refl_lut()[gc]
         keep = detection_mask(t, refl_v, cos_inc, self.sensor, rng)
         idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v = (a[keep] for a in (idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v))
-        veg = np.flatnonzero(sem_v == VEGETATION) if self.settings.foliage_depth_m > 0 else np.zeros(0, dtype=np.int64)
-        if veg.size:  # leaf volumes return from inside, not from a surface
+        if self.settings.foliage_depth_m > 0:  # leaf volumes return from inside, not from a surface
+            veg = np.flatnonzero(sem_v == VEGETATION)
             t[veg] += foliage_depth(veg.size, self.settings.foliage_depth_m, rng)
-        grass = np.flatnonzero(sem_v == TERRAIN) if self.settings.grass_depth_m > 0 else np.zeros(0, dtype=np.int64)
-        if grass.size:  # grass blades end at random heights below the top: a depth normal to the ground
+        if self.settings.grass_depth_m > 0:  # grass blades end at random heights below the top: a depth normal to the ground
+            grass = np.flatnonzero(sem_v == TERRAIN)
             t[grass] += foliage_depth(grass.size, self.settings.grass_depth_m, rng) / np.maximum(cos_inc[grass], 0.1)
         r = t + rng.standard_normal(t.shape[0], dtype=np.float32) * np.float32(self.sensor.range_noise_sigma_m)
         xyz = d_loc * r[:, None]
@@ -341,28 +342,21 @@ class LidarSimulator:
         return t, sem, inst, refl, nrm
 
 
-_LUT: NDArray[np.float32] | None = None
+def _class_lut(table: dict[int, float], default: float) -> NDArray[np.float32]:
+    """(65536,) float32 lookup by raw semantic id: ``table``'s values, ``default`` for the other ids."""
+    lut = np.full(1 << 16, default, dtype=np.float32)
+    for k, v in table.items():
+        lut[k] = v
+    return lut
 
 
+@functools.cache
 def _refl_lut() -> NDArray[np.float32]:
-    global _LUT
-    if _LUT is None:
-        lut = np.full(1 << 16, 0.3, dtype=np.float32)
-        for k, v in REFLECTIVITY.items():
-            lut[k] = v
-        _LUT = lut
-    return _LUT
+    """Reflectivity per raw semantic id (world.REFLECTIVITY; 0.3 for other ids)."""
+    return _class_lut(REFLECTIVITY, 0.3)
 
 
-_DARK_LUT: NDArray[np.float32] | None = None
-
-
+@functools.cache
 def _dark_lut() -> NDArray[np.float32]:
-    """(65536,) dark-return probability per raw semantic id (world.DARK_RETURN_PROB; 0 for other ids)."""
-    global _DARK_LUT
-    if _DARK_LUT is None:
-        lut = np.zeros(1 << 16, dtype=np.float32)
-        for k, v in DARK_RETURN_PROB.items():
-            lut[k] = v
-        _DARK_LUT = lut
-    return _DARK_LUT
+    """Dark-return probability per raw semantic id (world.DARK_RETURN_PROB; 0 for other ids)."""
+    return _class_lut(DARK_RETURN_PROB, 0.0)
