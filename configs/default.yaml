@@ -169,6 +169,8 @@ loop_closure:
   max_verifications: 5
   cooldown_keyframes: 2
   max_accepted: 1
+  retarget_window_keyframes: 4
+  retarget_min_gain_m: 0.5
   max_drift_fraction: 0.1
   max_drift_base_m: 5.0
   max_drift_rotation_deg: 15.0

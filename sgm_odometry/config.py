@@ -396,6 +396,13 @@ class LoopClosureConfig(_Strict):
         "KITTI-00, 4541 frames: 80 loops with 2, 232 with 0, the same 4 of 5 revisits closed, ATE 0.101 vs 0.096 m"
     )
     max_accepted: int = Field(1, ge=1, le=100, description="stop verifying a query after this many accepted loops")
+    retarget_window_keyframes: int = Field(
+        4, ge=0, le=100, description="after a loop is accepted, the keyframes within this many keyframes of the "
+        "matched one are checked: when one lies nearer the query (by the loop's transform and the keyframes' poses, "
+        "by at least retarget_min_gain_m), the loop is re-verified there by ICP from that seed and moves to it "
+        "(more overlap; 0: off)"
+    )
+    retarget_min_gain_m: float = Field(0.5, ge=0.0, description="retarget only to a keyframe at least this much nearer")
     max_drift_fraction: float = Field(
         0.1, ge=0.0, description="reject a verified loop implying an odometry correction above this x path length between the keyframes + max_drift_base_m (0: off)"
     )

@@ -79,11 +79,13 @@ class LoopCloser(Protocol):
         *,
         scan_downsampled_m: NDArray[np.float64] | None = None,
         matcher_encoding: Any | None = None,
+        final: bool = False,
     ) -> tuple[bool, list[LoopDecision]]:
         """Offer a processed frame; returns (became a keyframe, loop decisions made for it).
 
         ``scan_downsampled_m``: the scan voxelised at ``loop_closure.scan_voxel_m`` by the odometry, or None;
-        ``matcher_encoding``: the matcher's encoding of ``instances``, or None (both only save work).
+        ``matcher_encoding``: the matcher's encoding of ``instances``, or None (both only save work);
+        ``final``: the run's last frame (always a keyframe, checked for loops).
         """
         ...
 
@@ -313,11 +315,12 @@ class SlamPipeline:
         self._prev = (int(frames[-1]), inst, graph, poses[-1])
 
     # ------------------------------------------------------------------ verbs
-    def process(self, scan: Scan, front: FrontendFrame | None = None) -> FrameResult:
+    def process(self, scan: Scan, front: FrontendFrame | None = None, final: bool = False) -> FrameResult:
         """Register one scan, update the map, keyframes, loops and the pose graph.
 
         ``front``: this scan's front-end result when it was computed elsewhere (a prefetching worker that
-        ran :class:`Frontend` over the same scans in order); default: computed here.
+        ran :class:`Frontend` over the same scans in order); default: computed here. ``final``: the last scan
+        of the run: it becomes a keyframe and is checked for loops (a run that ends in a revisit can close it).
         """
         timer = _Timer()
         if front is None:
@@ -396,6 +399,7 @@ class SlamPipeline:
                 scan, inst, graph, T_world_lidar,
                 scan_downsampled_m=est.frame_downsample if same_voxel and len(est.frame_downsample) else None,
                 matcher_encoding=self.frontend.encoding_of(inst),
+                final=final,
             )
         timer.lap("loop")
 

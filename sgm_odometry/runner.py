@@ -230,8 +230,8 @@ def _loop_worker(config: Config, in_q: Any, out_q: Any) -> None:
             item = in_q.get()
             if item is None:
                 break
-            scan, inst, graph, T, down = item
-            out_q.put((scan.frame_index, closer.add_keyframe(scan, inst, graph, T, scan_downsampled_m=down)))
+            scan, inst, graph, T, down, final = item
+            out_q.put((scan.frame_index, closer.add_keyframe(scan, inst, graph, T, scan_downsampled_m=down, final=final)))
         out_q.put(None)
     except BaseException:  # noqa: BLE001 - reported to the main process, which raises
         out_q.put(("crash", traceback.format_exc()))
@@ -273,13 +273,17 @@ class AsyncLoopCloser:
         *,
         scan_downsampled_m: NDArray[np.float64] | None = None,
         matcher_encoding: Any | None = None,
+        final: bool = False,
     ) -> tuple[bool, list[Any]]:
         """As ``LoopCloser.add_frame``; ``matcher_encoding`` is not sent (the worker's matcher encodes)."""
         import queue
 
-        keyframe = self.selector.update(scan.frame_index, T_world_lidar)
+        if final:
+            self.selector.mark(scan.frame_index, T_world_lidar)
+        keyframe = final or self.selector.update(scan.frame_index, T_world_lidar)
         if keyframe:
-            self._in.put((scan, instances, graph, np.asarray(T_world_lidar, dtype=np.float64), scan_downsampled_m))
+            self._in.put((scan, instances, graph, np.asarray(T_world_lidar, dtype=np.float64), scan_downsampled_m,
+                          final))
             self._pending += 1
         decisions: list[Any] = []
         while self._pending:
@@ -399,7 +403,7 @@ def run_sequence(
                     progress(k + 1, len(todo), None)
                 continue
             got_ms = (time.perf_counter() - t_wait) * 1e3  # in process: loading; with the worker: blocked on it
-            res = pipeline.process(scan, front)
+            res = pipeline.process(scan, front, final=k == len(todo) - 1)
             if front is not None:  # the worker's load time is in res.times_ms; the wait is on the critical path
                 res.times_ms["wait"] = got_ms
             else:

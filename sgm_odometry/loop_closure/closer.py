@@ -114,6 +114,10 @@ class CorrespondenceVerifier:
             log.warning("loop verification: matcher failed (%s); using descriptor proposals", err)
             return None
 
+    def verify_seeded(self, query: "Keyframe", candidate: "Keyframe", T_candidate_query_init: NDArray[np.float64]) -> "VerificationResult":
+        """ICP-only verification from a transform estimate (:meth:`GeometricVerifier.verify_seeded`)."""
+        return self.geometric.verify_seeded(query, candidate, T_candidate_query_init)
+
     def __call__(self, query: "Keyframe", candidate: "Keyframe") -> "VerificationResult":
         nq, nc = len(query.instances), len(candidate.instances)
         if self.mode == "descriptor":
@@ -157,17 +161,23 @@ class LoopCloser:
         *,
         scan_downsampled_m: NDArray[np.floating] | None = None,
         matcher_encoding: Any | None = None,
+        final: bool = False,
     ) -> tuple[bool, list["LoopRecord"]]:
         """Offer a processed frame (odometry pose ``T_world_lidar``); returns (became a keyframe, decisions).
 
         Optional work already done elsewhere on this scan: ``scan_downsampled_m`` (P, 3) the scan voxelised at
         ``scan_voxel_m`` (see :func:`~sgm_odometry.loop_closure.keyframes.make_keyframe`), ``matcher_encoding``
-        the matcher's ``encode_scene(instances, graph)``.
+        the matcher's ``encode_scene(instances, graph)``. ``final``: the last frame of the run; it becomes a
+        keyframe and is checked for loops even during the cooldown (no later keyframe could close a revisit the
+        run ends in).
         """
-        if not self.selector.update(scan.frame_index, T_world_lidar):
+        if final:
+            self.selector.mark(scan.frame_index, T_world_lidar)
+        elif not self.selector.update(scan.frame_index, T_world_lidar):
             return False, []
         return True, self.add_keyframe(scan, instances, graph, T_world_lidar, matcher_features,
-                                       scan_downsampled_m=scan_downsampled_m, matcher_encoding=matcher_encoding)
+                                       scan_downsampled_m=scan_downsampled_m, matcher_encoding=matcher_encoding,
+                                       final=final)
 
     def add_keyframe(
         self,
@@ -179,6 +189,7 @@ class LoopCloser:
         *,
         scan_downsampled_m: NDArray[np.floating] | None = None,
         matcher_encoding: Any | None = None,
+        final: bool = False,
     ) -> list["LoopRecord"]:
         """Store a frame already selected as a keyframe (by ``selector`` or an identical one elsewhere), detect
         and verify loops for it; returns the decisions. Optional arguments as in :meth:`add_frame`."""
@@ -203,7 +214,7 @@ class LoopCloser:
             return []
         if self.keyframes_since_loop is not None:
             self.keyframes_since_loop += 1
-            if self.keyframes_since_loop <= self.config.cooldown_keyframes:
+            if self.keyframes_since_loop <= self.config.cooldown_keyframes and not final:
                 self.last_detection = None
                 return []
         det = self.detector.detect(kf)

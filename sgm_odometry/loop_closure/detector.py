@@ -225,6 +225,60 @@ class LoopDetector:
             )
         return None
 
+    def retarget(
+        self,
+        query: Keyframe,
+        candidate: LoopCandidate,
+        result: "VerificationResult",
+        T_world_query: NDArray[np.float64] | None = None,
+    ) -> tuple[LoopCandidate, "VerificationResult"]:
+        """Move an accepted loop to the keyframe nearest the query among the matched keyframe's neighbours.
+
+        Retrieval ranks by appearance, so the matched keyframe can be one that lies farther from the query than
+        its neighbours (a short crossing: matched 3.1 m away, a neighbour 1.6 m). The query's position follows
+        from the loop transform and the matched keyframe's pose; the neighbours within
+        ``retarget_window_keyframes`` (and ``min_frame_gap`` older than the query) are placed by their poses,
+        which agree locally. When one is at least ``retarget_min_gain_m`` nearer, ICP from the implied seed
+        re-verifies the loop there (``verify_seeded`` of the verify callable; the drift bound applies again).
+        The loop moves only when that is accepted; otherwise, or without ``verify_seeded``, it stays as it was.
+        """
+        cfg = self.config
+        seeded = getattr(self.verify, "verify_seeded", None)
+        T_cq = result.T_candidate_query
+        if cfg.retarget_window_keyframes <= 0 or seeded is None or T_cq is None:
+            return candidate, result
+        db = self.database
+        kid = candidate.candidate_keyframe
+        lo = max(0, kid - cfg.retarget_window_keyframes)
+        hi = min(len(db) - 1, kid + cfg.retarget_window_keyframes)
+        ids = np.arange(lo, hi + 1)
+        ids = ids[db.frame_indices[ids] <= query.frame_index - cfg.min_frame_gap]
+        if ids.size < 2:
+            return candidate, result
+        T_world_q = db.poses[kid] @ np.asarray(T_cq, dtype=np.float64)
+        dist = np.linalg.norm(db.poses[ids, :3, 3] - T_world_q[:3, 3], axis=1)
+        d_now = float(np.linalg.norm(np.asarray(T_cq)[:3, 3]))
+        best = int(ids[int(np.argmin(dist))])
+        d_best = float(dist.min())
+        if best == kid or d_best > d_now - cfg.retarget_min_gain_m:
+            return candidate, result
+        res = seeded(query, db[best], se3_inverse(db.poses[best]) @ T_world_q)
+        if res.accepted:
+            why = self.implausible_drift(query, best, res.T_candidate_query, T_world_query)
+            if why is not None:
+                res = replace(res, accepted=False, reason=why)
+        if not res.accepted:
+            log.debug("loop retarget %d -> %d rejected (%s); kept %d", query.frame_index, int(db.frame_indices[best]),
+                      res.reason, candidate.candidate_frame)
+            return candidate, result
+        d_new = float(np.linalg.norm(res.T_candidate_query[:3, 3]))  # type: ignore[index]
+        T_q = np.asarray(query.T_world_lidar if T_world_query is None else T_world_query, dtype=np.float64)
+        moved = replace(candidate, candidate_keyframe=best, candidate_frame=int(db.frame_indices[best]),
+                        odometry_distance_m=float(np.linalg.norm(db.poses[best, :3, 3] - T_q[:3, 3])))
+        res = replace(res, n_matches=result.n_matches,
+                      reason=f"accepted; retargeted from frame {candidate.candidate_frame} ({d_now:.2f} -> {d_new:.2f} m)")
+        return moved, res
+
     def detect(self, query: Keyframe, T_world_query: NDArray[np.float64] | None = None) -> LoopDetection:
         """Retrieve candidates for ``query`` and verify them; returns accepted and rejected loops."""
         cands = self.candidates(query, T_world_query) if self.config.enabled else []
@@ -236,6 +290,8 @@ class LoopDetector:
                 why = self.implausible_drift(query, c.candidate_keyframe, res.T_candidate_query, T_world_query)
                 if why is not None:
                     res = replace(res, accepted=False, reason=why)
+            if res.accepted:
+                c, res = self.retarget(query, c, res, T_world_query)
             lr = LoopResult(c, res)
             if res.accepted:
                 accepted.append(lr)

@@ -103,6 +103,36 @@ class GeometricVerifier:
     def __call__(self, query: Keyframe, candidate: Keyframe) -> VerificationResult:
         return self.verify_matches(query, candidate, self.propose(query, candidate))
 
+    def verify_seeded(self, query: Keyframe, candidate: Keyframe, T_candidate_query_init: Array) -> VerificationResult:
+        """Verify from a transform estimate instead of correspondences: ICP from ``T_candidate_query_init``
+        ((4, 4), query points into the candidate frame), the ICP checks of the verdict, ICP may move the seed by
+        at most ``max_coarse_fine_translation_m`` / ``max_coarse_fine_rotation_deg``, and ``max_translation_m``.
+        ``n_matches`` of the result is 0 (no correspondences were used)."""
+        reg = self.config.registration
+        T0 = np.asarray(T_candidate_query_init, dtype=np.float64)
+        fine = refine_icp(self._prepared(query), self._prepared(candidate), T0, reg.fine)
+        details: dict[str, float] = {
+            "fitness": fine.fitness,
+            "structure_overlap": fine.structure_overlap,
+            "translation_constraint": fine.translation_constraint,
+            "plane_rmse_m": fine.plane_rmse_m,
+            "icp_delta_translation_m": fine.delta_translation_m,
+            "icp_delta_rotation_deg": fine.delta_rotation_deg,
+        }
+        accepted, quality, reason = verdict(fine, None, reg)
+        fails = [] if accepted else [str(reason)]
+        if fine.delta_translation_m > reg.max_coarse_fine_translation_m:
+            fails.append(f"icp moved the seed by {fine.delta_translation_m:.2f} m > {reg.max_coarse_fine_translation_m}")
+        if fine.delta_rotation_deg > reg.max_coarse_fine_rotation_deg:
+            fails.append(f"icp rotated the seed by {fine.delta_rotation_deg:.2f} deg > {reg.max_coarse_fine_rotation_deg}")
+        T = fine.T_target_source if fine.ok else T0
+        t_loop = float(np.linalg.norm(T[:3, 3]))
+        details["translation_m"] = t_loop
+        if t_loop > self.config.max_translation_m:
+            fails.append(f"too far: loop translation {t_loop:.1f} m > max_translation_m {self.config.max_translation_m}")
+        ok = not fails
+        return VerificationResult(ok, T, float(quality), "accepted" if ok else "; ".join(fails), 0, details)
+
     def verify_matches(self, query: Keyframe, candidate: Keyframe, matches: Matches) -> VerificationResult:
         """Verify with given correspondences (``pairs[:, 0]`` query instances, ``pairs[:, 1]`` candidate ones)."""
         reg = self.config.registration

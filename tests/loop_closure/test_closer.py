@@ -108,3 +108,23 @@ def test_merge_matches_dedupes_keeping_the_best_score() -> None:
 def test_make_loop_closer_respects_enabled() -> None:
     assert make_loop_closer(Config(loop_closure=LoopClosureConfig(enabled=False))) is None
     assert isinstance(make_loop_closer(Config()), LoopCloser)
+
+
+def test_the_final_frame_is_a_keyframe_checked_for_loops_even_in_the_cooldown() -> None:
+    cfg = LoopClosureConfig(min_frame_gap=30, max_verifications=2, keyframe_distance_m=4.0, cooldown_keyframes=1000)
+    place = make_place(31, ground_per_m2=0.6)
+    closer = LoopCloser(cfg)
+    last_decisions: list = []
+    accepted_before = 0
+    for f in range(70):  # out and back as above; the cooldown silences detection after the first loop
+        T = se3(0.0, (f - 20.0, 0.0, 0.0)) if f <= 40 else se3(180.0, (20.0 - (f - 41), 1.5, 0.0))
+        pts, inst = observe(place, T, seed=f, frame_index=f)
+        final = f == 69
+        is_kf, dec = closer.add_frame(_scan(f, pts), inst, _G, T, final=final)
+        if final:
+            assert is_kf  # 69 is < 4 m after the last keyframe but still one
+            last_decisions = dec
+        else:
+            accepted_before += sum(d.accepted for d in dec)
+    assert accepted_before == 1
+    assert last_decisions and last_decisions[0].query_frame == 69 and any(d.accepted for d in last_decisions)

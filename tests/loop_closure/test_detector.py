@@ -117,3 +117,59 @@ def test_drift_gate_rejects_loops_implying_implausible_odometry_corrections() ->
     assert not out.accepted and out.rejected[0].verification.reason.startswith("implausible drift")
     turned = se3(90.0, (0.0, 0.0, 0.0))  # a 90 deg correction is not drift either
     assert not run(T_odom @ turned).accepted
+
+
+class _SeededVerify:
+    """verify callable with ``verify_seeded``: records the seeds, accepts them as they are (or rejects)."""
+
+    def __init__(self, accept: bool) -> None:
+        self.accept = accept
+        self.seeds: list[tuple[int, np.ndarray]] = []
+
+    def __call__(self, q, c):
+        return VerificationResult(True, np.eye(4), 1.0, "accepted", 7)
+
+    def verify_seeded(self, q, c, T_init):
+        self.seeds.append((c.keyframe_id, T_init))
+        return VerificationResult(self.accept, T_init, 0.8, "accepted" if self.accept else "fitness 0.1 < 0.5", 0)
+
+
+def _line_db(n: int = 10) -> KeyframeDatabase:
+    db, _ = _db_of_places(n, gap=3)  # keyframes 5 m apart along x, frames 0, 3, 6, ...
+    return db
+
+
+def test_retarget_moves_an_accepted_loop_to_the_nearest_neighbour_keyframe() -> None:
+    from sgm_odometry.loop_closure.detector import LoopCandidate
+
+    db = _line_db()
+    # matched keyframe 3 (x = 15 m); the loop puts the query 4.2 m ahead of it, i.e. at x = 19.2 m, 0.8 m from
+    # keyframe 4 (x = 20 m)
+    T_cq = se3(90.0, (4.2, 0.0, 0.0))
+    q = make_keyframe(500, db.poses[3] @ T_cq @ se3(2.0, (0.3, 0.2, 0.0)), db[0].instances, _NO_PTS)  # small drift
+    cand = LoopCandidate(-1, 3, 500, 9, 0.9, 0.8, "descriptor", 4.0)
+    res = VerificationResult(True, T_cq, 0.9, "accepted", 12)
+    v = _SeededVerify(accept=True)
+    det = LoopDetector(LoopClosureConfig(min_frame_gap=100, retarget_window_keyframes=2), db, verify=v)
+    moved, out = det.retarget(q, cand, res)
+    assert [k for k, _ in v.seeds] == [4]
+    expected_seed = se3_inverse(db.poses[4]) @ db.poses[3] @ T_cq  # the same query pose, seen from keyframe 4
+    np.testing.assert_allclose(v.seeds[0][1], expected_seed, atol=1e-9)
+    assert moved.candidate_keyframe == 4 and moved.candidate_frame == 12
+    assert out.accepted and "retargeted from frame 9 (4.20 -> 0.80 m)" in out.reason and out.n_matches == 12
+
+    # a rejected re-verification, no nearer keyframe, or the switch off: the loop stays as it was
+    for v2, cfg, T in [
+        (_SeededVerify(accept=False), LoopClosureConfig(min_frame_gap=100), T_cq),
+        (_SeededVerify(accept=True), LoopClosureConfig(min_frame_gap=100), se3(0.0, (0.9, 0.0, 0.0))),
+        (_SeededVerify(accept=True), LoopClosureConfig(min_frame_gap=100, retarget_window_keyframes=0), T_cq),
+    ]:
+        r = VerificationResult(True, T, 0.9, "accepted", 12)
+        kept, out2 = LoopDetector(cfg, db, verify=v2).retarget(q, cand, r)
+        assert kept is cand and out2 is r
+    # keyframes too recent for the query (min_frame_gap) are never targets
+    v3 = _SeededVerify(accept=True)
+    q_recent = make_keyframe(110, q.T_world_lidar, db[0].instances, _NO_PTS)  # keyframe 4 (frame 12) is < 100 older
+    kept, _ = LoopDetector(LoopClosureConfig(min_frame_gap=100), db, verify=v3).retarget(
+        q_recent, LoopCandidate(-1, 3, 110, 9, 0.9, 0.8, "descriptor", 4.0), res)
+    assert kept.candidate_keyframe == 3 and v3.seeds == []

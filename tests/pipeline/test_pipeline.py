@@ -54,6 +54,7 @@ def test_run_writes_valid_outputs_and_tracks(sim_root: Path, tmp_path: Path) -> 
     assert len(rows) == N_FRAMES and rows[0]["reason"] == "first frame"
     assert all(r["path"] in ("deepsgm", "kiss_icp") and (r["path"] == "deepsgm" or r["reason"]) for r in rows)
     assert int(rows[3]["n_instances"]) > 0
+    assert rows[-1]["keyframe"] in ("True", "1")  # the last frame is always a keyframe (checked for loops)
 
 
 def test_refuses_existing_run_dir(sim_root: Path, tmp_path: Path) -> None:
