@@ -80,3 +80,16 @@ def test_detector_with_default_verifier_closes_the_reverse_loop(revisit) -> None
     assert all(r.candidate.candidate_frame == 20 for r in out.rejected)
     t_err, r_err = _err(out.accepted[0].verification.T_candidate_query, T_gt)
     assert t_err < 0.2 and r_err < 1.0
+
+
+def test_seeded_verification_refines_a_close_seed_and_rejects_a_wrong_place(revisit) -> None:
+    db, cand, query, T_gt = revisit
+    v = GeometricVerifier(CFG.verify, CFG.descriptor)
+    res = v.verify_seeded(query, cand, T_gt @ se3(3.0, (0.4, -0.3, 0.0)))  # the seed a retargeted loop brings
+    assert res.accepted, res.reason
+    t_err, r_err = _err(res.T_candidate_query, T_gt)
+    assert t_err < 0.2 and r_err < 1.0, (t_err, r_err)
+    assert res.n_matches == 0 and res.details["fitness"] >= CFG.verify.registration.min_fitness
+    # the same seed against a keyframe of another place: ICP finds no overlap
+    bad = v.verify_seeded(query, db[1], T_gt)
+    assert not bad.accepted and bad.reason != "accepted"
