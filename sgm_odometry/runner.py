@@ -278,9 +278,7 @@ class AsyncLoopCloser:
         """As ``LoopCloser.add_frame``; ``matcher_encoding`` is not sent (the worker's matcher encodes)."""
         import queue
 
-        if final:
-            self.selector.mark(scan.frame_index, T_world_lidar)
-        keyframe = final or self.selector.update(scan.frame_index, T_world_lidar)
+        keyframe = self.selector.update(scan.frame_index, T_world_lidar, force=final)
         if keyframe:
             self._in.put((scan, instances, graph, np.asarray(T_world_lidar, dtype=np.float64), scan_downsampled_m,
                           final))

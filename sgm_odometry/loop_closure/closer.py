@@ -171,9 +171,7 @@ class LoopCloser:
         keyframe and is checked for loops even during the cooldown (no later keyframe could close a revisit the
         run ends in).
         """
-        if final:
-            self.selector.mark(scan.frame_index, T_world_lidar)
-        elif not self.selector.update(scan.frame_index, T_world_lidar):
+        if not self.selector.update(scan.frame_index, T_world_lidar, force=final):
             return False, []
         return True, self.add_keyframe(scan, instances, graph, T_world_lidar, matcher_features,
                                        scan_downsampled_m=scan_downsampled_m, matcher_encoding=matcher_encoding,

@@ -217,9 +217,10 @@ class KeyframeSelector:
         self._last_T = np.asarray(T_world_lidar, dtype=np.float64).copy()
         self._last_frame = int(frame_index)
 
-    def update(self, frame_index: int, T_world_lidar: Array) -> bool:
-        """:meth:`is_keyframe`, and :meth:`mark` when it is one. Returns the decision."""
-        take = self.is_keyframe(frame_index, T_world_lidar)
+    def update(self, frame_index: int, T_world_lidar: Array, force: bool = False) -> bool:
+        """:meth:`is_keyframe` (or ``force``: a keyframe anyway, e.g. a run's last frame), and :meth:`mark` when
+        it is one. Returns the decision."""
+        take = force or self.is_keyframe(frame_index, T_world_lidar)
         if take:
             self.mark(frame_index, T_world_lidar)
         return take

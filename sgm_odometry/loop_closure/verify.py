@@ -32,7 +32,7 @@ from sgm_odometry.config import LoopDescriptorConfig, LoopVerifyConfig
 from sgm_odometry.loop_closure.descriptor import DescriptorParams, propose_correspondences
 from sgm_odometry.loop_closure.keyframes import Keyframe
 from sgm_odometry.registration.coarse import register_instances
-from sgm_odometry.registration.fine import PreparedCloud, prepare_cloud, refine_icp
+from sgm_odometry.registration.fine import FineResult, PreparedCloud, prepare_cloud, refine_icp
 from sgm_odometry.registration.pipeline import verdict
 from sgm_odometry.types import Matches
 
@@ -63,6 +63,20 @@ class VerificationResult:
     reason: str
     n_matches: int
     details: dict[str, float] = field(default_factory=dict, compare=False)
+
+
+def _fine_details(fine: FineResult) -> dict[str, float]:
+    """The ICP figures a verification reports in ``VerificationResult.details``."""
+    return {
+        "fitness": fine.fitness,
+        "overlap_target": fine.overlap_target,
+        "structure_overlap": fine.structure_overlap,
+        "translation_constraint": fine.translation_constraint,
+        "inlier_rmse_m": fine.inlier_rmse_m,
+        "plane_rmse_m": fine.plane_rmse_m,
+        "icp_delta_translation_m": fine.delta_translation_m,
+        "icp_delta_rotation_deg": fine.delta_rotation_deg,
+    }
 
 
 class GeometricVerifier:
@@ -103,6 +117,14 @@ class GeometricVerifier:
     def __call__(self, query: Keyframe, candidate: Keyframe) -> VerificationResult:
         return self.verify_matches(query, candidate, self.propose(query, candidate))
 
+    def _too_far(self, T_candidate_query: Array, details: dict[str, float]) -> str | None:
+        """The ``max_translation_m`` check of a loop transform (records ``translation_m`` in ``details``)."""
+        t_loop = float(np.linalg.norm(T_candidate_query[:3, 3]))
+        details["translation_m"] = t_loop
+        if t_loop > self.config.max_translation_m:
+            return f"too far: loop translation {t_loop:.1f} m > max_translation_m {self.config.max_translation_m}"
+        return None
+
     def verify_seeded(self, query: Keyframe, candidate: Keyframe, T_candidate_query_init: Array) -> VerificationResult:
         """Verify from a transform estimate instead of correspondences: ICP from ``T_candidate_query_init``
         ((4, 4), query points into the candidate frame), the ICP checks of the verdict, ICP may move the seed by
@@ -111,14 +133,7 @@ class GeometricVerifier:
         reg = self.config.registration
         T0 = np.asarray(T_candidate_query_init, dtype=np.float64)
         fine = refine_icp(self._prepared(query), self._prepared(candidate), T0, reg.fine)
-        details: dict[str, float] = {
-            "fitness": fine.fitness,
-            "structure_overlap": fine.structure_overlap,
-            "translation_constraint": fine.translation_constraint,
-            "plane_rmse_m": fine.plane_rmse_m,
-            "icp_delta_translation_m": fine.delta_translation_m,
-            "icp_delta_rotation_deg": fine.delta_rotation_deg,
-        }
+        details = _fine_details(fine)
         accepted, quality, reason = verdict(fine, None, reg)
         fails = [] if accepted else [str(reason)]
         if fine.delta_translation_m > reg.max_coarse_fine_translation_m:
@@ -126,10 +141,9 @@ class GeometricVerifier:
         if fine.delta_rotation_deg > reg.max_coarse_fine_rotation_deg:
             fails.append(f"icp rotated the seed by {fine.delta_rotation_deg:.2f} deg > {reg.max_coarse_fine_rotation_deg}")
         T = fine.T_target_source if fine.ok else T0
-        t_loop = float(np.linalg.norm(T[:3, 3]))
-        details["translation_m"] = t_loop
-        if t_loop > self.config.max_translation_m:
-            fails.append(f"too far: loop translation {t_loop:.1f} m > max_translation_m {self.config.max_translation_m}")
+        far = self._too_far(T, details)
+        if far:
+            fails.append(far)
         ok = not fails
         return VerificationResult(ok, T, float(quality), "accepted" if ok else "; ".join(fails), 0, details)
 
@@ -162,22 +176,11 @@ class GeometricVerifier:
                 details,
             )
         fine = refine_icp(self._prepared(query), self._prepared(candidate), coarse.T_target_source, reg.fine)
-        details.update(
-            fitness=fine.fitness,
-            overlap_target=fine.overlap_target,
-            structure_overlap=fine.structure_overlap,
-            translation_constraint=fine.translation_constraint,
-            inlier_rmse_m=fine.inlier_rmse_m,
-            plane_rmse_m=fine.plane_rmse_m,
-            icp_delta_translation_m=fine.delta_translation_m,
-            icp_delta_rotation_deg=fine.delta_rotation_deg,
-        )
+        details.update(_fine_details(fine))
         accepted, quality, reason = verdict(fine, coarse, reg)
         T = fine.T_target_source if fine.ok else coarse.T_target_source
-        t_loop = float(np.linalg.norm(T[:3, 3]))
-        details["translation_m"] = t_loop
-        if t_loop > self.config.max_translation_m:
-            far = f"too far: loop translation {t_loop:.1f} m > max_translation_m {self.config.max_translation_m}"
+        far = self._too_far(T, details)
+        if far:
             reason = far if accepted else f"{reason}; {far}"
             accepted = False
         return VerificationResult(
