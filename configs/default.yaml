@@ -282,6 +282,7 @@ training:
   lr_decay_per_epoch: 0.97
   weight_decay: 0.0
   grad_clip_norm: 1.0
+  ema_decay: 0.0
   threads: 2
   max_minutes: 60.0
   select_metric: val_f1

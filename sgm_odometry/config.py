@@ -509,6 +509,11 @@ class TrainingConfig(_Strict):
     lr_decay_per_epoch: float = Field(0.97, gt=0.0, le=1.0, description="learning rate factor after each epoch")
     weight_decay: float = Field(0.0, ge=0.0, description="Adam weight decay")
     grad_clip_norm: float = Field(1.0, ge=0.0, description="gradient norm clip (0: off)")
+    ema_decay: float = Field(
+        0.0, ge=0.0, lt=1.0,
+        description="exponential moving average of the weights (parameters and BatchNorm statistics) per optimiser "
+        "step, decay per step (0: off); validation and the exported weights then use the average",
+    )
     threads: int = Field(2, ge=1, description="torch CPU threads while training")
     max_minutes: float = Field(60.0, ge=0.0, description="stop starting epochs once the next would exceed this (0: no limit)")
     select_metric: Literal["val_f1", "val_loss"] = Field(

@@ -8,7 +8,8 @@ instance dropout, centroid noise); GT correspondences plus dustbins are the targ
 
 Each epoch: ``pairs_per_epoch`` fresh pairs from ``default_rng([seed, epoch])`` (so a resumed run sees the
 same pairs as an uninterrupted one), Adam steps on batches, then validation on a fixed set of pairs from the
-validation sequences: loss, IP / IR of the hard matches at T (mutual, P > T; IP with beta = 1 m), the
+validation sequences (with ``training.ema_decay`` > 0: of the exponential moving average of the weights,
+updated after every step, which smooths the epoch-to-epoch swings of the IP / IR balance): loss, IP / IR of the hard matches at T (mutual, P > T; IP with beta = 1 m), the
 fraction of pairs registered by RANSAC on the matches (RTE < 2 m, RRE < 5 deg), per distance group.
 
 Outputs in ``out_dir``: ``checkpoint.pt`` (last epoch: model, optimiser, scheduler, epoch, RNG states,
@@ -237,10 +238,12 @@ def _np_state(rng: np.random.Generator) -> str:
 
 def save_checkpoint(path: Path, model: DeepSGM, opt: torch.optim.Optimizer, sched: Any, epoch: int,
                     history: list[dict[str, float]], best: dict[str, Any], class_names: tuple[str, ...],
-                    rng: np.random.Generator, train_seconds: float, init: dict[str, Any] | None = None) -> None:
+                    rng: np.random.Generator, train_seconds: float, init: dict[str, Any] | None = None,
+                    ema: torch.optim.swa_utils.AveragedModel | None = None) -> None:
     """Write the training state after ``epoch`` (1-based count of finished epochs) atomically.
 
-    ``init`` describes the weights the run started from (:func:`init_from_weights`; None: random init)."""
+    ``init`` describes the weights the run started from (:func:`init_from_weights`; None: random init);
+    ``ema`` the moving average of the weights (``training.ema_decay``), stored under ``ema``."""
     blob = {
         "format": CHECKPOINT_FORMAT,
         "epoch": int(epoch),
@@ -255,6 +258,8 @@ def save_checkpoint(path: Path, model: DeepSGM, opt: torch.optim.Optimizer, sche
         "train_seconds": float(train_seconds),
         "init_json": json.dumps(init),
     }
+    if ema is not None:
+        blob["ema"] = {k: v.detach().cpu() for k, v in ema.state_dict().items()}
     tmp = path.with_suffix(".tmp")
     torch.save(blob, tmp)
     tmp.replace(path)
@@ -323,6 +328,14 @@ class TrainResult:
     train_seconds: float
     stopped_by_budget: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _make_ema(model: DeepSGM, decay: float) -> torch.optim.swa_utils.AveragedModel:
+    """Exponential moving average of ``model``'s parameters and buffers (BatchNorm statistics), ``decay`` per
+    :meth:`update_parameters` call; starts at the model's current weights."""
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    return AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
 
 
 def _score(metrics: dict[str, float], select: str) -> float:
@@ -409,6 +422,7 @@ def train_matcher(
         model = DeepSGM(config.matching, len(names)).to(dev)
         opt = torch.optim.Adam(model.parameters(), lr=tc.learning_rate, weight_decay=tc.weight_decay)
         sched = torch.optim.lr_scheduler.ExponentialLR(opt, gamma=tc.lr_decay_per_epoch)
+        ema = None  # built after the start weights are in place (init or resume)
         history: list[dict[str, float]] = []
         best: dict[str, Any] = {"epoch": 0, "score": -math.inf, "metrics": {}}
         start_epoch, train_seconds = 0, 0.0
@@ -435,6 +449,16 @@ def train_matcher(
             rng.bit_generator.state = json.loads(blob["numpy_rng_json"])
             torch.set_rng_state(blob["torch_rng"])
             log.info("resumed %s at epoch %d", ckpt_path, start_epoch)
+        if tc.ema_decay > 0:
+            ema = _make_ema(model, tc.ema_decay)
+            if resume:
+                if "ema" not in blob:
+                    raise ModelError(f"{ckpt_path}: checkpoint has no weight average; resume with training.ema_decay 0 "
+                                     "(the config it was trained with)")
+                ema.load_state_dict(blob["ema"])
+        elif resume and "ema" in blob:
+            raise ModelError(f"{ckpt_path}: checkpoint was trained with a weight average; resume with its "
+                             "training.ema_decay")
         aug = AugmentSettings(**tc.augment.model_dump())
         sampler = PairSampler(train_sequences, tc.pair_bin_edges_m, tc.pair_bin_weights)
         val_sampler = PairSampler(val_sequences, tc.pair_bin_edges_m, tc.pair_bin_weights)
@@ -468,12 +492,15 @@ def train_matcher(
                 if tc.grad_clip_norm > 0:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip_norm)
                 opt.step()
+                if ema is not None:
+                    ema.update_parameters(model)
                 losses.append(float(loss.detach()))
                 bar.set_postfix(loss=f"{losses[-1]:.3f}")
             lr = opt.param_groups[0]["lr"]
             sched.step()
             t_train = time.monotonic() - t0
-            metrics = validate(model, val_pairs, config, tc.batch_size, dev)
+            evaluated = model if ema is None else ema.module  # what gets validated is what gets exported
+            metrics = validate(evaluated, val_pairs, config, tc.batch_size, dev)
             rec = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "lr": lr, "train_s": t_train,
                    "val_s": time.monotonic() - t0 - t_train, **metrics}
             last_epoch_s = time.monotonic() - t0
@@ -488,8 +515,8 @@ def train_matcher(
                     "train_seconds": train_seconds, "training": tc.model_dump(mode="json"),
                     "init_weights": init, **(extra_metadata or {}),
                 }
-                save_weights(model, weights_path, names, extra=meta)
-            save_checkpoint(ckpt_path, model, opt, sched, epoch + 1, history, best, names, rng, train_seconds, init)
+                save_weights(evaluated, weights_path, names, extra=meta)
+            save_checkpoint(ckpt_path, model, opt, sched, epoch + 1, history, best, names, rng, train_seconds, init, ema)
             write_history(out, history)
             plot_curves(history, out / "curves.png")
             log.info("epoch %d: train loss %.3f, val loss %.3f, IP %.1f%%, IR %.1f%%, registered %.1f%% (%.0f s)",

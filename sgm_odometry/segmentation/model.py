@@ -115,6 +115,35 @@ class RangeSegNet(nn.Module):
         return y
 
 
+def grow_from(source: RangeSegNet, spec: SegNetSpec) -> RangeSegNet:
+    """A :class:`RangeSegNet` of ``spec`` that starts from ``source``'s weights (fine-tuning into a larger net).
+
+    ``spec`` may add residual blocks at the end of encoder stages and change ``stem_stride_w`` (same parameter
+    shapes); in- and output channels and widths must be equal. Every copied tensor is the source's; each added
+    block starts as the identity (the BatchNorm scale after its second conv is zero, so ``x + b(a(x)) = x``),
+    so with the same stem stride the grown net computes the source's function before any step.
+
+    Raises:
+        ValueError: ``spec`` cannot start from ``source`` (other widths or channels, or fewer blocks).
+    """
+    src = source.spec
+    if (spec.in_channels, spec.n_classes, tuple(spec.widths)) != (src.in_channels, src.n_classes, tuple(src.widths)):
+        raise ValueError(f"cannot grow a network of channels {src.in_channels}->{src.n_classes}, widths "
+                         f"{list(src.widths)} into channels {spec.in_channels}->{spec.n_classes}, widths {list(spec.widths)}")
+    if len(spec.blocks) != len(src.blocks) or any(b < a for a, b in zip(src.blocks, spec.blocks)):
+        raise ValueError(f"cannot grow blocks {list(src.blocks)} into {list(spec.blocks)}: stages can only gain blocks")
+    grown = RangeSegNet(spec)
+    state = grown.state_dict()
+    copied = source.state_dict()
+    for key, value in copied.items():
+        state[key] = value.clone()
+    for i, (a, b) in enumerate(zip(src.blocks, spec.blocks)):
+        for j in range(a + 1, b + 1):  # down[i][0] is the stride-2 conv, blocks follow
+            state[f"down.{i}.{j}.b.1.weight"].zero_()
+    grown.load_state_dict(state)
+    return grown
+
+
 def count_parameters(model: nn.Module) -> int:
     return int(sum(p.numel() for p in model.parameters()))
 

@@ -16,7 +16,9 @@ the intensity of the valid pixels of up to 64 random training frames are compute
 (:mod:`~sgm_odometry.segmentation.intensity`; quantile_running: through the mean quantile function of up to 32
 evenly spread frames of its sequence, as inference does through its running estimate), and the reference and
 mode are stored in the weights file so inference does the same.
-``init_weights`` fine-tunes from a weights file (its network, input normalisation and reference; fresh optimiser).
+``init_weights`` fine-tunes from a weights file (its network, input normalisation and reference; fresh optimiser);
+a ``spec`` that differs from the file's grows the network first (:func:`~sgm_odometry.segmentation.model.grow_from`:
+added residual blocks start as the identity, the stem stride may change).
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ from sgm_odometry.errors import ModelError
 from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.segmentation.dataset import N_TRAIN_CLASSES, AugmentSettings, CachedSequence, augment, pixel_counts
 from sgm_odometry.segmentation.intensity import MODES, normalise_image_intensity, reference_quantiles, sequence_quantiles
-from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec
+from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec, grow_from
 from sgm_odometry.segmentation.projection import ProjectionParams
 from sgm_odometry.segmentation.segmenter import load_weights, network_input, save_weights, weights_intensity_reference
 
@@ -290,6 +292,12 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
         log.info("resumed from %s at epoch %d", ckpt_path, epoch0)
     elif init_weights is not None:
         model, meta = load_weights(init_weights)
+        if spec is not None and spec != model.spec:  # a larger net from these weights (added blocks, stem stride)
+            try:
+                model = grow_from(model, spec)
+            except ValueError as err:
+                raise ModelError(f"{init_weights}: {err} (segmentation.training widths / blocks / stem_stride_w)") from None
+            log.info("grew %s into %s", meta.get("spec"), spec.to_dict())
         spec = model.spec
         mean, std = np.asarray(meta["channel_mean"], np.float32), np.asarray(meta["channel_std"], np.float32)
         iref, _bins = weights_intensity_reference(meta, init_weights)

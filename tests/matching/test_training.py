@@ -368,3 +368,32 @@ def test_cli_init_weights_for_the_matcher(tmp_path: Path, capsys: pytest.Capture
     rc = main(["train", *common, "--out", str(tmp_path / "c"), "--init-weights", str(SHIPPED)])
     err = capsys.readouterr().err
     assert rc == 2 and "architecture" in err and "differs" in err and len(err.strip().splitlines()) == 1
+
+
+def test_weight_average_is_validated_exported_and_resumed(tmp_path: Path) -> None:
+    from sgm_odometry.errors import ModelError
+    from sgm_odometry.matching.matcher import read_weights
+    from sgm_odometry.matching.training import load_checkpoint, train_matcher
+
+    train, val = [instance_sequence(10, 14)], [instance_sequence(11, 8)]
+    plain = train_matcher(tiny_config(learning_rate=3e-3), train, val, tmp_path / "plain", epochs=2, seed=2, progress=False)
+    cfg = tiny_config(learning_rate=3e-3, ema_decay=0.5)
+    avg = train_matcher(cfg, train, val, tmp_path / "ema", epochs=2, seed=2, progress=False)
+    # same steps (the average does not touch the optimised network), another network validated and exported
+    assert avg.history[0]["train_loss"] == pytest.approx(plain.history[0]["train_loss"], rel=1e-6)
+    assert avg.history[1]["val_loss"] != pytest.approx(plain.history[1]["val_loss"], rel=1e-4)
+    blob = load_checkpoint(tmp_path / "ema" / "checkpoint.pt")
+    assert int(blob["ema"]["n_averaged"]) == 4  # 16 pairs / batch 8 x 2 epochs
+    avg_w = {k.removeprefix("module."): v for k, v in blob["ema"].items() if k != "n_averaged"}
+    assert _max_abs_diff(avg_w, blob["model"]) > 1e-4
+    if avg.best_epoch == 2:
+        _, exported = read_weights(avg.weights_path)
+        assert _max_abs_diff(exported, avg_w) == 0.0
+    # resume carries the average on; a config without it cannot resume that checkpoint, nor the reverse
+    more = train_matcher(cfg, train, val, tmp_path / "ema", epochs=3, seed=2, resume=True, progress=False)
+    straight = train_matcher(cfg, train, val, tmp_path / "ema3", epochs=3, seed=2, progress=False)
+    assert more.history[2]["val_loss"] == pytest.approx(straight.history[2]["val_loss"], rel=1e-5)
+    with pytest.raises(ModelError, match="weight average"):
+        train_matcher(tiny_config(learning_rate=3e-3), train, val, tmp_path / "ema", epochs=4, resume=True, progress=False)
+    with pytest.raises(ModelError, match="weight average"):
+        train_matcher(cfg, train, val, tmp_path / "plain", epochs=3, resume=True, progress=False)

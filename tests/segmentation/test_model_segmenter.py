@@ -137,3 +137,32 @@ def test_fused_batchnorm_gives_the_same_logits() -> None:
     assert any(isinstance(k, torch.nn.BatchNorm2d) for k in m.modules())
     with torch.no_grad():
         torch.testing.assert_close(f(x), m(x), atol=1e-4, rtol=1e-4)
+
+
+def test_grown_network_starts_as_the_source_and_then_trains_its_new_blocks() -> None:
+    from sgm_odometry.segmentation.model import grow_from
+
+    torch.manual_seed(1)
+    src = RangeSegNet(SegNetSpec(widths=(4, 8, 8), blocks=(0, 1), stem_stride_w=2))
+    src.train()
+    with torch.no_grad():
+        for _ in range(3):
+            src(torch.randn(2, 6, 16, 64) * 3 + 1)
+    src.eval()
+    x = torch.randn(1, 6, 16, 64)
+    deeper = grow_from(src, SegNetSpec(widths=(4, 8, 8), blocks=(2, 1), stem_stride_w=2)).eval()
+    assert len(deeper.down[0]) == 3 and len(src.down[0]) == 1
+    with torch.no_grad():
+        torch.testing.assert_close(deeper(x), src(x))
+    # the stem stride changes the function, not the parameters
+    finer = grow_from(src, SegNetSpec(widths=(4, 8, 8), blocks=(0, 1), stem_stride_w=1)).eval()
+    assert all(torch.equal(a, b) for a, b in zip(finer.state_dict().values(), src.state_dict().values()))
+    # a gradient step moves the added blocks away from the identity
+    deeper.train()
+    loss = deeper(torch.randn(2, 6, 16, 64)).square().mean()
+    loss.backward()
+    assert float(deeper.down[0][1].b[1].weight.grad.abs().sum()) > 0
+    for bad in (SegNetSpec(widths=(4, 8, 16), blocks=(0, 1)), SegNetSpec(widths=(4, 8, 8), blocks=(0, 0)),
+                SegNetSpec(in_channels=5, widths=(4, 8, 8), blocks=(0, 1))):
+        with pytest.raises(ValueError):
+            grow_from(src, bad)

@@ -103,3 +103,22 @@ def test_training_learns_a_toy_task_and_resumes(tmp_path: Path) -> None:
     (out / "checkpoint.pt").write_bytes(b"junk")
     with pytest.raises(ModelError, match="cannot resume"):
         train_segmenter(train, val, out, ProjectionParams(width=64), ["building"], spec, st4, resume=True)
+
+
+def test_fine_tuning_into_a_grown_network(tmp_path: Path) -> None:
+    train = [_toy_sequence(tmp_path, "tr", 4, 0)]
+    val = [_toy_sequence(tmp_path, "va", 2, 1)]
+    spec = SegNetSpec(widths=(8, 8, 8), blocks=(0, 1), stem_stride_w=1)
+    st = TrainSettings(epochs=1, steps_per_epoch=4, batch_size=2, lr=1e-2, warmup_steps=2, seed=0,
+                       augment=AugmentSettings(crop_width=32))
+    src = train_segmenter(train, val, tmp_path / "src", ProjectionParams(width=64), ["building"], spec, st)
+    grown_spec = SegNetSpec(widths=(8, 8, 8), blocks=(1, 2), stem_stride_w=1)
+    res = train_segmenter(train, val, tmp_path / "grown", ProjectionParams(width=64), ["building"], grown_spec, st,
+                          init_weights=src.weights_path)
+    model, _ = load_weights(res.weights_path)
+    assert model.spec == grown_spec
+    src_model, _ = load_weights(src.weights_path)
+    assert not torch.equal(model.head.weight, src_model.head.weight)  # trained on after growing
+    with pytest.raises(ModelError, match="cannot grow"):
+        train_segmenter(train, val, tmp_path / "bad", ProjectionParams(width=64), ["building"],
+                        SegNetSpec(widths=(8, 8, 16), blocks=(0, 1), stem_stride_w=1), st, init_weights=src.weights_path)
