@@ -9,8 +9,9 @@ instance dropout, centroid noise); GT correspondences plus dustbins are the targ
 Each epoch: ``pairs_per_epoch`` fresh pairs from ``default_rng([seed, epoch])`` (so a resumed run sees the
 same pairs as an uninterrupted one), Adam steps on batches, then validation on a fixed set of pairs from the
 validation sequences (with ``training.ema_decay`` > 0: of the exponential moving average of the weights,
-updated after every step, which smooths the epoch-to-epoch swings of the IP / IR balance): loss, IP / IR of the hard matches at T (mutual, P > T; IP with beta = 1 m), the
-fraction of pairs registered by RANSAC on the matches (RTE < 2 m, RRE < 5 deg), per distance group.
+updated after every step, which smooths the epoch-to-epoch swings of the IP / IR balance): loss, IP / IR of
+the hard matches at T (mutual, P > T; IP with beta = 1 m), the fraction of pairs registered by RANSAC on the
+matches (RTE < 2 m, RRE < 5 deg), per distance group.
 
 Outputs in ``out_dir``: ``checkpoint.pt`` (last epoch: model, optimiser, scheduler, epoch, RNG states,
 history), ``deepsgm.pt`` (best epoch, :func:`save_weights` format, loadable by :class:`DeepSGMMatcher`),

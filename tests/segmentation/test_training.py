@@ -83,12 +83,18 @@ def test_cache_is_reused_and_rebuilt_when_the_request_changes(tmp_path: Path) ->
     assert len(c) == 3
 
 
-def test_training_learns_a_toy_task_and_resumes(tmp_path: Path) -> None:
+def _toy_run(tmp_path: Path, epochs: int, steps_per_epoch: int) -> tuple[list, list, SegNetSpec, TrainSettings]:
+    """Training and validation toy sequences, a tiny network spec and settings for a run of a few seconds."""
     train = [_toy_sequence(tmp_path, "tr", 4, 0)]
     val = [_toy_sequence(tmp_path, "va", 2, 1)]
     spec = SegNetSpec(widths=(8, 8, 8), blocks=(0, 1), stem_stride_w=1)
-    st = TrainSettings(epochs=3, steps_per_epoch=12, batch_size=2, lr=1e-2, warmup_steps=2, seed=0,
+    st = TrainSettings(epochs=epochs, steps_per_epoch=steps_per_epoch, batch_size=2, lr=1e-2, warmup_steps=2, seed=0,
                        augment=AugmentSettings(crop_width=32))
+    return train, val, spec, st
+
+
+def test_training_learns_a_toy_task_and_resumes(tmp_path: Path) -> None:
+    train, val, spec, st = _toy_run(tmp_path, epochs=3, steps_per_epoch=12)
     out = tmp_path / "run"
     res = train_segmenter(train, val, out, ProjectionParams(width=64), ["building"], spec, st)
     assert res.epochs_done == 3 and (out / "checkpoint.pt").is_file() and (out / "curves.png").is_file()
@@ -106,11 +112,7 @@ def test_training_learns_a_toy_task_and_resumes(tmp_path: Path) -> None:
 
 
 def test_fine_tuning_into_a_grown_network(tmp_path: Path) -> None:
-    train = [_toy_sequence(tmp_path, "tr", 4, 0)]
-    val = [_toy_sequence(tmp_path, "va", 2, 1)]
-    spec = SegNetSpec(widths=(8, 8, 8), blocks=(0, 1), stem_stride_w=1)
-    st = TrainSettings(epochs=1, steps_per_epoch=4, batch_size=2, lr=1e-2, warmup_steps=2, seed=0,
-                       augment=AugmentSettings(crop_width=32))
+    train, val, spec, st = _toy_run(tmp_path, epochs=1, steps_per_epoch=4)
     src = train_segmenter(train, val, tmp_path / "src", ProjectionParams(width=64), ["building"], spec, st)
     grown_spec = SegNetSpec(widths=(8, 8, 8), blocks=(1, 2), stem_stride_w=1)
     res = train_segmenter(train, val, tmp_path / "grown", ProjectionParams(width=64), ["building"], grown_spec, st,
