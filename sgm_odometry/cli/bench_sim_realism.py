@@ -11,6 +11,10 @@ the default semantics config), generation speed, and per class of SURFACE_CLASSE
 (median over points 3-20 m away of the local plane residual: square root of the smallest eigenvalue of the
 covariance of the 12 nearest points [cm]) and the share of points with intensity 0. These two are what a
 segmenter trained on the simulator can tell vegetation from walls and fences and cars from the rest by.
+
+Motion: the route's constant-velocity predictability (``evaluation.motion``: median rotation error per frame
+about roll / pitch / yaw and translation error of the prediction KISS-ICP makes) against KITTI's GT poses
+00-10 (``mdgat_kitti/KITTI/poses`` under the real folder); a figure is ok inside KITTI's range over sequences.
 """
 
 from __future__ import annotations
@@ -46,6 +50,27 @@ REAL_FRAMES = [
     ("00", 52, "sglc/demo_data/positive/000052.bin", "sglc/demo_data/positive/000052.label"),
     ("00", 4501, "sglc/demo_data/positive/004501.bin", "sglc/demo_data/positive/004501.label"),
 ]
+
+
+KITTI_POSES = "mdgat_kitti/KITTI/poses"
+MOTION_FIGURES = ("cv_roll_deg", "cv_pitch_deg", "cv_yaw_deg", "cv_translation_m")
+
+
+def _motion(route: Any, real_dir: Path) -> dict[str, Any]:
+    """The route's motion statistics and KITTI GT's per sequence (those found under ``real_dir``)."""
+    from sgm_odometry.evaluation.motion import motion_statistics
+    from sgm_odometry.io.poses import read_kitti_poses
+    from sgm_odometry.simulation.routes import kitti00_calib
+
+    calib = kitti00_calib()  # Tr differs between KITTI's drives by < 1 deg: the medians do not notice
+    kitti = {}
+    for f in sorted((real_dir / KITTI_POSES).glob("*.txt")):
+        T = calib.lidar_poses_from_camera(read_kitti_poses(f).poses)
+        kitti[f.stem] = motion_statistics(T).as_dict()
+    sim = motion_statistics(route.T_world_lidar).as_dict()
+    ok = {k: (bool(min(v[k] for v in kitti.values()) <= sim[k] <= max(v[k] for v in kitti.values())) if kitti else None)
+          for k in MOTION_FIGURES}
+    return {"sim": sim, "kitti": kitti, "ok": ok}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -245,11 +270,20 @@ def run(args: argparse.Namespace) -> int:
         print(f"{'  total':28s} {cell(real, 'instances_total', '.1f'):34s} {cell(simu, 'instances_total', '.1f'):34s}")
     else:
         print("instances per scan: left out (sgm_odometry.semantics.extract_instances is not available)")
+    motion = _motion(route, real_dir)
+    print(f"motion (constant-velocity prediction error per frame, median over moving frames; KITTI GT "
+          f"{len(motion['kitti'])} sequences):")
+    for key in MOTION_FIGURES:
+        vals = [v[key] for v in motion["kitti"].values()]
+        real_cell = f"{np.median(vals):.4f} [{min(vals):.4f}..{max(vals):.4f}]" if vals else "-"
+        ok = motion["ok"][key]
+        print(f"{'  ' + key:28s} {real_cell:34s} {motion['sim'][key]:<34.4f} {'':>8s}  "
+              f"{'' if ok is None else ('yes' if ok else 'NO')}")
     print(f"generation: {1.0 / per_scan:.1f} scans/s over {k} consecutive frames (ray casting + labels, no disk, "
           f"tiles included; first frame {first_s:.2f} s incl. world set-up); target >= 10: "
           f"{'yes' if verdict['speed_10_scans_per_s'] else 'NO'}; CPU time {1000 * cpu_per_scan:.0f} ms/scan "
           f"(all threads; wall time depends on what else runs)")
-    write_json(args.json, {"real": real, "sim": simu, "content": content, "verdict": verdict,
+    write_json(args.json, {"real": real, "sim": simu, "content": content, "verdict": verdict, "motion": motion,
                            "speed": {"scans_per_s": 1.0 / per_scan, "cpu_ms_per_scan": 1000 * cpu_per_scan, "frames": k,
                                      "first_frame_s": first_s},
                            "route": route.name, "seed": args.seed, "sim_frames": [int(i) for i in picks],

@@ -103,6 +103,40 @@ def _smooth_path(way: NDArray[np.float64], lateral_m: float, spacing_m: float = 
     return ps + lateral_m * ns
 
 
+# Body motion of the built-in routes: white road excitation through a damped resonator (a car body on its
+# suspension, ~0.9 Hz). Calibrated on KITTI's GT poses 00-10: there the constant-velocity model's rotation
+# error per frame has median 0.046-0.091 deg about the pitch axis, 0.038-0.089 deg roll and 0.010-0.035 deg
+# yaw; these settings give ~0.065 / 0.065 / 0.03 deg (``motion_statistics``; ``bench sim-realism`` prints
+# both). Per-frame white noise of 0.15 deg (sessions 1-7) gave 0.25 deg: 3-4x KITTI's, which inflated
+# KISS-ICP's adaptive threshold and ICP iterations on the demo route.
+BODY_FREQUENCY_HZ = 0.9
+BODY_DAMPING_RATIO = 0.25
+BODY_PITCH_ROLL_STD_DEG = 0.2
+BODY_YAW_STD_DEG = 0.075
+BODY_SURGE_STD_M = 0.025  # along the path: KITTI's translation error per frame has median 6-12 mm, this ~9 mm
+
+
+def body_oscillation(
+    n: int, rng: np.random.Generator, std_deg: float, frequency_hz: float = BODY_FREQUENCY_HZ,
+    damping_ratio: float = BODY_DAMPING_RATIO, dt_s: float = FRAME_DT_S,
+) -> NDArray[np.float64]:
+    """(n,) angle [rad] of a damped oscillator driven by white noise (AR(2) at ``dt_s``), standard deviation
+    ``std_deg`` [deg] (the stationary one: the series starts settled)."""
+    if n <= 0:
+        return np.zeros(0)
+    w = 2.0 * np.pi * frequency_hz
+    r = np.exp(-damping_ratio * w * dt_s)
+    a1, a2 = 2.0 * r * np.cos(w * np.sqrt(1.0 - damping_ratio**2) * dt_s), -r * r
+    warm = 200  # frames to forget the zero start (r ** 200 ~ 1e-12)
+    e = rng.standard_normal(n + warm)
+    x = np.zeros(n + warm)
+    for k in range(2, n + warm):
+        x[k] = a1 * x[k - 1] + a2 * x[k - 2] + e[k]
+    # stationary variance of the AR(2) process with unit innovations
+    var = (1.0 - a2) / ((1.0 + a2) * ((1.0 - a2) ** 2 - a1**2))
+    return np.deg2rad(std_deg) * x[warm:] / np.sqrt(var)
+
+
 def builtin_route(name: str, seed: int = 0) -> Route:
     """A built-in route (``demo``: closed ~1.84 km with revisits; ``test``: ~75 m) as 10 Hz LiDAR poses."""
     if name not in _LAYOUTS:
@@ -122,15 +156,19 @@ def builtin_route(name: str, seed: int = 0) -> Route:
         v = speed * (1.0 + 0.12 * np.sin(0.07 * t_s[-1] * 2 * np.pi / 10 + phase)) / (1.0 + 8.0 * c)
         pos.append(pos[-1] + max(v, 2.0) * FRAME_DT_S)
         t_s.append(t_s[-1] + FRAME_DT_S)
-    sf = np.clip(np.asarray(pos[:-1] if pos[-1] > s[-1] else pos), 0, s[-1])
+    sf = np.asarray(pos[:-1] if pos[-1] > s[-1] else pos)
+    # throttle and brake: the car runs a little ahead of and behind the smooth speed profile
+    sf = np.clip(sf + BODY_SURGE_STD_M * np.rad2deg(body_oscillation(len(sf), rng, 1.0)), 0, s[-1])
     x = np.interp(sf, s, path[:, 0])
     y = np.interp(sf, s, path[:, 1])
     yaw = np.interp(sf, s, heading)
-    # gentle hills (a few metres over the route) and small body motion (pitch/roll vibration)
+    # gentle hills (a few metres over the route) and the body's motion on its suspension (pitch, roll) and
+    # small steering corrections (yaw): smooth over frames, as a car's are
     z_ground = 2.0 * np.sin(x / 180.0 + 0.3) + 1.5 * np.cos(y / 140.0)
     slope = np.gradient(z_ground, sf, edge_order=1) if len(sf) > 2 else np.zeros_like(sf)
-    pitch = -np.arctan(slope) + np.deg2rad(0.15) * rng.standard_normal(len(sf))
-    roll = np.deg2rad(0.15) * rng.standard_normal(len(sf))
+    pitch = -np.arctan(slope) + body_oscillation(len(sf), rng, BODY_PITCH_ROLL_STD_DEG)
+    roll = body_oscillation(len(sf), rng, BODY_PITCH_ROLL_STD_DEG)
+    yaw = yaw + body_oscillation(len(sf), rng, BODY_YAW_STD_DEG)
     R = _rpy_to_matrix(roll, pitch, yaw)
     t = np.stack([x, y, z_ground + 1.73], axis=1)
     T = se3_from_rt(R, t)

@@ -134,3 +134,28 @@ def test_evaluate_poses_in_memory() -> None:
     assert short["t_err_pct"] is None and short["ate_m"]["se3"] < 1e-9
     with pytest.raises(EvaluationError, match="49 poses but GT has 50"):
         evaluate_poses(G[:50], G[:49])
+
+
+def test_motion_statistics_tell_white_noise_from_smooth_motion() -> None:
+    from scipy.spatial.transform import Rotation
+
+    from sgm_odometry.evaluation.motion import motion_statistics
+
+    n = 400
+    rng = np.random.default_rng(0)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, 0, 3] = 0.8 * np.arange(n)  # 8 m/s along x
+    smooth = np.radians(0.2) * np.sin(2 * np.pi * 0.9 * 0.1 * np.arange(n))
+    T[:, :3, :3] = Rotation.from_euler("x", smooth[:, None]).as_matrix()  # roll only
+    s = motion_statistics(T)
+    assert s.frames == n - 2 and s.step_m == pytest.approx(0.8)
+    assert s.cv_pitch_deg < 1e-9 and s.cv_yaw_deg < 1e-9 and s.cv_translation_m < 1e-9
+    # second difference of a 0.9 Hz sine at 10 Hz: 4 sin^2(pi 0.09) x amplitude at most
+    assert 0.0 < s.cv_roll_deg <= 4 * np.sin(np.pi * 0.09) ** 2 * 0.2 + 1e-9
+    T[:, :3, :3] = Rotation.from_euler("x", np.radians(0.2) * rng.standard_normal((n, 1))).as_matrix()
+    assert motion_statistics(T).cv_roll_deg > 3 * s.cv_roll_deg
+    T[:, 0, 3] = 0.0  # standing still everywhere
+    with pytest.raises(ValueError, match="no frame moves"):
+        motion_statistics(T)
+    with pytest.raises(ValueError, match="N >= 3"):
+        motion_statistics(T[:2])

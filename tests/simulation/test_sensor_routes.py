@@ -98,3 +98,30 @@ def test_pose_file_route_round_trips_camera_poses(tmp_path: Path) -> None:
     with pytest.raises(PoseFileError, match=":2:"):
         route_from_pose_file(bad)
     assert read_kitti_poses(f).poses.shape == (7, 4, 4)
+
+
+def test_body_oscillation_has_the_asked_std_and_is_smooth() -> None:
+    from sgm_odometry.simulation.routes import body_oscillation
+
+    x = body_oscillation(20_000, np.random.default_rng(3), std_deg=0.2)
+    assert np.degrees(x.std()) == pytest.approx(0.2, rel=0.05)
+    # smooth: a second difference is much smaller than for white noise of the same std (sqrt(6) x std)
+    assert np.degrees(np.abs(np.diff(x, 2)).std()) < 0.25 * np.sqrt(6) * 0.2
+    assert body_oscillation(0, np.random.default_rng(0), 0.2).shape == (0,)
+
+
+def test_demo_route_motion_is_as_predictable_as_kittis() -> None:
+    """KISS-ICP's threshold grows with the constant-velocity error: the built-in route's must be in KITTI's range."""
+    from sgm_odometry.evaluation.motion import motion_statistics
+    from sgm_odometry.io.poses import read_kitti_poses
+    from sgm_odometry.simulation.routes import kitti00_calib
+    from tests.real_data import KITTI_META, require_real
+
+    require_real()
+    calib = kitti00_calib()
+    kitti = [motion_statistics(calib.lidar_poses_from_camera(read_kitti_poses(KITTI_META / "poses" / f"{s:02d}.txt").poses))
+             for s in (0, 5, 7, 8)]
+    sim = motion_statistics(builtin_route("demo").T_world_lidar)
+    for key in ("cv_roll_deg", "cv_pitch_deg", "cv_yaw_deg", "cv_translation_m"):
+        lo, hi = min(getattr(k, key) for k in kitti), max(getattr(k, key) for k in kitti)
+        assert 0.8 * lo <= getattr(sim, key) <= 1.2 * hi, key
