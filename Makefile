@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 .PHONY: setup demo test bench clean-venv
 
-# Debian packages: libusb-1.0-0 (open3d imports it), mesa-vulkan-drivers (headless rerun screenshots).
+# Debian packages: libusb-1.0-0 (open3d imports it), libgomp1 (numba OpenMP threads), mesa-vulkan-drivers (headless rerun screenshots).
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml

@@ -130,6 +130,8 @@ odometry:
     convergence_criterion: 0.0001
     max_threads: 0
     correct_kitti_scan: auto
+  icp_residual: point_to_plane
+  plane_knn: 8
 frontend:
   use_matcher: true
   min_instances: 6

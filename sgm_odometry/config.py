@@ -190,6 +190,12 @@ class OdometryConfig(_Strict):
     """Front-end odometry settings."""
 
     kiss_icp: KissIcpConfig = Field(default_factory=KissIcpConfig)
+    icp_residual: Literal["point_to_point", "point_to_plane"] = Field(
+        "point_to_plane", description="the pipeline's scan-to-map ICP: point_to_plane (KISS-ICP's pipeline with a plane "
+        "residual on our own voxel map, registration/planar.py: ~5 Gauss-Newton steps per frame instead of 15-100) or "
+        "point_to_point (KISS-ICP itself). The KISS-ICP baseline is always point_to_point"
+    )
+    plane_knn: int = Field(8, ge=3, le=32, description="point_to_plane: nearest map points per plane fit")
 
 
 class FrontendConfig(_Strict):

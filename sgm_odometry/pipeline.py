@@ -6,7 +6,8 @@ Per scan (the verbs of :meth:`SlamPipeline.process`):
 2. ``match``: instances of the current scan against the previous scan (an :class:`InstanceMatcher`:
    DeepSGM, or any other correspondence source).
 3. ``register``: robust SVD on matched centroids gives ``T_prev_curr``; it seeds the fine ICP, which is
-   KISS-ICP's scan-to-local-map registration. When there are too few instances or matches, the coarse step
+   KISS-ICP's scan-to-local-map registration (``odometry.icp_residual``: with a point-to-plane residual on
+   our own voxel map by default, ``registration.planar``; or KISS-ICP's point-to-point itself). When there are too few instances or matches, the coarse step
    fails, or the ICP result leaves the instance estimate (quality check), KISS-ICP runs from its own
    constant-velocity prediction instead (the fallback). Either way KISS-ICP's local map and motion model are
    updated at the chosen pose, so switching is seamless.
@@ -289,7 +290,8 @@ class SlamPipeline:
         if self._kiss is None:
             from sgm_odometry.registration.kiss import KissOdometry
 
-            self._kiss = KissOdometry(self.config.odometry.kiss_icp, T_world_lidar_initial)
+            odo = self.config.odometry
+            self._kiss = KissOdometry(odo.kiss_icp, T_world_lidar_initial, residual=odo.icp_residual, plane_knn=odo.plane_knn)
         if self._graph is None and self._graph_factory is not None:
             self._graph = self._graph_factory()
 

@@ -10,7 +10,7 @@ OWNERS = {
     "torch": ("sgm_odometry/matching", "sgm_odometry/segmentation"),
     "rerun": ("sgm_odometry/viz",),
     "gtsam": ("graph_backend",),
-    "numba": ("sgm_odometry/semantics",),
+    "numba": ("sgm_odometry/semantics", "sgm_odometry/registration/_planar_kernels.py", "sgm_odometry/numba_threads.py"),
 }
 
 

@@ -48,6 +48,20 @@ def is_se3(T: Array, atol: float = 1e-4) -> NDArray[np.bool_]:
     return ortho & det_ok & last & finite
 
 
+def se3_orthonormalized(T: Array) -> Array:
+    """(4, 4) copy of ``T`` with its rotation block replaced by the nearest rotation (SVD) and the last row exact;
+    for poses composed over many frames, which libraries such as Sophus (KISS-ICP) check to ~1e-10."""
+    T = np.array(T, dtype=np.float64)
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1.0
+        R = U @ Vt
+    T[:3, :3] = R
+    T[3] = (0.0, 0.0, 0.0, 1.0)
+    return T
+
+
 def rotation_angle_rad(R: Array) -> NDArray[np.float64]:
     """Geodesic angle of rotation matrices (…,3,3) in radians, clamped acos((trace-1)/2)."""
     R = np.asarray(R, dtype=np.float64)

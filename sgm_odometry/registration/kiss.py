@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from sgm_odometry.config import KissIcpConfig
 from sgm_odometry.errors import RegistrationError
-from sgm_odometry.geometry.se3 import is_se3, se3_inverse, se3_power
+from sgm_odometry.geometry.se3 import is_se3, se3_inverse, se3_orthonormalized, se3_power
 
 log = logging.getLogger(__name__)
 
@@ -81,19 +81,37 @@ class KissEstimate:
     registered: bool
 
 
+RESIDUALS = ("point_to_point", "point_to_plane")
+
+
 class KissOdometry:
     """KISS-ICP odometry with an externally correctable pose (see module docstring).
 
     Args:
         config: KISS-ICP settings (``odometry.kiss_icp``).
         T_world_lidar_initial: (4, 4) pose of the first frame (identity by default).
+        residual: ``"point_to_point"``: KISS-ICP itself; ``"point_to_plane"``: the same pipeline (preprocessing,
+            voxelisation, adaptive threshold, motion model, map policy) with a point-to-plane residual on our own
+            voxel map (:mod:`sgm_odometry.registration.planar`).
+        plane_knn: map points per plane fit (point_to_plane only).
     """
 
-    def __init__(self, config: KissIcpConfig | None = None, T_world_lidar_initial: Array | None = None) -> None:
+    def __init__(
+        self,
+        config: KissIcpConfig | None = None,
+        T_world_lidar_initial: Array | None = None,
+        residual: str = "point_to_point",
+        plane_knn: int = 8,
+    ) -> None:
         from kiss_icp.kiss_icp import KissICP
 
+        if residual not in RESIDUALS:
+            raise RegistrationError(f"unknown ICP residual {residual!r}; use one of {', '.join(RESIDUALS)}")
         self.config = config or KissIcpConfig()
+        self.residual = residual
+        self.plane_knn = int(plane_knn)
         self._kiss = KissICP(make_kiss_config(self.config))
+        self._planar = self._make_planar_map()
         if T_world_lidar_initial is not None:
             self._kiss.last_pose = np.asarray(T_world_lidar_initial, dtype=np.float64).copy()
         self._pending: KissEstimate | None = None
@@ -141,7 +159,17 @@ class KissOdometry:
     def local_map_points(self) -> Array:
         """(P, 3) points of the local map [m] in the world frame (commits a pending frame first)."""
         self.flush()
+        if self._planar is not None:
+            return self._planar.point_cloud()
         return np.asarray(self._kiss.local_map.point_cloud(), dtype=np.float64).reshape(-1, 3)
+
+    def _make_planar_map(self):  # -> PlanarVoxelMap | None
+        if self.residual != "point_to_plane":
+            return None
+        from sgm_odometry.registration.planar import PlanarVoxelMap
+
+        m = self._kiss.config.mapping
+        return PlanarVoxelMap(m.voxel_size, self._kiss.config.data.max_range, m.max_points_per_voxel)
 
     # ---------------------------------------------------------------- steps
     def _frame(self, points: NDArray[np.floating], timestamps: NDArray[np.floating] | None):
@@ -210,7 +238,17 @@ class KissOdometry:
         frame_downsample = np.asarray(frame_downsample, dtype=np.float64).reshape(-1, 3)
         T = guess
         registered = False
-        if run_icp and source.shape[0] > 0:
+        if run_icp and source.shape[0] > 0 and self._planar is not None:
+            from sgm_odometry.registration.planar import align_point_to_plane
+
+            r = k.config.registration
+            T, _ = align_point_to_plane(
+                source, self._planar, guess, 3 * sigma, sigma / 3,
+                max_iterations=int(max_iterations or r.max_num_iterations), convergence_criterion=r.convergence_criterion,
+                knn=self.plane_knn, n_chunks=max(1, int(r.max_num_threads) or 2),
+            )
+            registered = True
+        elif run_icp and source.shape[0] > 0:
             T = np.asarray(
                 self._registration(max_iterations).align_points_to_map(
                     points=source,
@@ -278,10 +316,14 @@ class KissOdometry:
         T = estimate.T_world_lidar if T_world_lidar is None else np.asarray(T_world_lidar, dtype=np.float64)
         if T.shape != (4, 4) or not np.isfinite(T).all() or not bool(is_se3(T)):
             raise RegistrationError("KISS-ICP correction: T_world_lidar must be a finite (4, 4) rigid transform")
+        T = se3_orthonormalized(T)  # kiss-icp's Sophus aborts the process on rotations off by ~1e-11
         k.adaptive_threshold.update_model_deviation(se3_inverse(estimate.T_prediction) @ T)
         if estimate.frame_downsample.shape[0]:
-            k.local_map.update(estimate.frame_downsample, T)
-        k.last_delta = se3_inverse(k.last_pose) @ T
+            if self._planar is not None:
+                self._planar.update(estimate.frame_downsample, T)
+            else:
+                k.local_map.update(estimate.frame_downsample, T)
+        k.last_delta = se3_orthonormalized(se3_inverse(k.last_pose) @ T)
         if steps > 1:
             k.last_delta = se3_power(k.last_delta, 1.0 / int(steps))
         k.last_pose = T.copy()
@@ -343,6 +385,7 @@ class KissOdometry:
         from kiss_icp.kiss_icp import KissICP
 
         self._kiss = KissICP(self._kiss.config)
+        self._planar = self._make_planar_map()
         if T_world_lidar is not None:
             self._kiss.last_pose = np.asarray(T_world_lidar, dtype=np.float64).copy()
         self._pending = None

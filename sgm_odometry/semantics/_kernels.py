@@ -18,10 +18,9 @@ def set_num_threads(n: int) -> None:
     """Cap numba's thread pool at ``n`` (the kernels here are serial; this bounds any parallel use)."""
     import numba
 
-    if numba.config.THREADING_LAYER == "default":
-        # the kernels never run in parallel: the built-in pool is enough, and numba does not probe (and warn
-        # about) the system's TBB, which is older than it wants on Debian 12
-        numba.config.THREADING_LAYER = "workqueue"
+    from sgm_odometry.numba_threads import choose_threading_layer
+
+    choose_threading_layer()  # never the system's TBB (older than numba wants on Debian 12)
     numba.set_num_threads(max(1, min(int(n), numba.config.NUMBA_NUM_THREADS)))
 
 
