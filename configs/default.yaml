@@ -47,6 +47,7 @@ semantics:
   fps_candidates: 512
   graph_knn: 10
   gt_match_radius_m: 1.0
+  centroid_voxel_m: 0.25
 matching:
   gcn_dims:
   - 64

@@ -74,6 +74,11 @@ class SemanticsConfig(_Strict):
     )
     graph_knn: int = Field(10, ge=1, le=64, description="neighbours per node in the semantic adjacency graph")
     gt_match_radius_m: float = Field(1.0, gt=0.0, description="beta: GT correspondence radius after the GT transform")
+    centroid_voxel_m: float | None = Field(
+        0.25, gt=0.0, description="instance centroid: mean over the occupied voxels of this size of each voxel's "
+        "mean point (the surface counts, not the returns: near parts of an object no longer dominate); null: the "
+        "mean of the points"
+    )
 
     @field_validator("classes")
     @classmethod

@@ -86,7 +86,8 @@ class Instances:
     """Semantic instances of one scan (paper §III-A: I_i = {o_i, s_i, p_i}). M instances, C classes, K points.
 
     Attributes:
-        centroids_m: (M, 3) float64 instance centroids o_i [m] in the scan's LiDAR frame.
+        centroids_m: (M, 3) float64 instance centroids o_i [m] in the scan's LiDAR frame (by default the mean over
+            occupied voxels of each voxel's mean point, ``semantics.centroid_voxel_m``; else the mean of the points).
         class_ids: (M,) int64 index into ``class_names`` (the configured instance classes).
         class_names: (C,) names of the instance classes, in config order; one-hot s_i has C entries.
         point_counts: (M,) int64 number of scan points in each instance.

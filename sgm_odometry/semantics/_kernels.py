@@ -644,3 +644,54 @@ def radix_sort(a: np.ndarray) -> np.ndarray:
         src, dst = dst, src
         shift += 11
     return src
+
+
+@njit(**_JIT)
+def voxel_mean_centroids(
+    pts: np.ndarray, rows: np.ndarray, starts: np.ndarray, counts: np.ndarray, voxel_m: float
+) -> np.ndarray:
+    """(M, 3) float64 per segment (as :func:`segment_stats`): the mean over the occupied ``voxel_m`` voxels of
+    the voxel's mean point. Every voxel of the surface counts once, however many returns it has: the centroid
+    does not lean towards the sensor, where a LiDAR's points are densest."""
+    m = starts.shape[0]
+    out = np.empty((m, 3), dtype=np.float64)
+    inv = 1.0 / voxel_m
+    width = 1
+    for i in range(m):
+        width = max(width, counts[i])
+    keys = np.empty(width, dtype=np.int64)
+    for i in range(m):
+        s = starts[i]
+        c = counts[i]
+        for r in range(c):
+            row = rows[s + r]
+            ix = np.int64(np.floor(pts[row, 0] * inv)) + 1048576
+            iy = np.int64(np.floor(pts[row, 1] * inv)) + 1048576
+            iz = np.int64(np.floor(pts[row, 2] * inv)) + 1048576
+            keys[r] = (ix << 42) | (iy << 21) | iz
+        order = np.argsort(keys[:c], kind="mergesort")
+        sx = sy = sz = 0.0
+        vx = vy = vz = 0.0
+        nv = 0
+        n_in = 0
+        prev = keys[order[0]]
+        for r in range(c + 1):
+            if r == c or keys[order[r]] != prev:
+                sx += vx / n_in
+                sy += vy / n_in
+                sz += vz / n_in
+                nv += 1
+                if r == c:
+                    break
+                prev = keys[order[r]]
+                vx = vy = vz = 0.0
+                n_in = 0
+            row = rows[s + order[r]]
+            vx += pts[row, 0]
+            vy += pts[row, 1]
+            vz += pts[row, 2]
+            n_in += 1
+        out[i, 0] = sx / nv
+        out[i, 1] = sy / nv
+        out[i, 2] = sz / nv
+    return out

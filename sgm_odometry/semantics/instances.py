@@ -133,7 +133,10 @@ def _extract(scan: Scan, config: SemanticsConfig, with_assignment: bool) -> Extr
     np.cumsum(point_counts[:-1], out=starts[1:])
 
     sums, mins, maxs = _kernels.segment_stats(pts4, rows_sorted, starts, point_counts)
-    centroids = sums / point_counts[:, None]
+    if config.centroid_voxel_m is None:
+        centroids = sums / point_counts[:, None]
+    else:
+        centroids = _kernels.voxel_mean_centroids(pts4, rows_sorted, starts, point_counts, float(config.centroid_voxel_m))
     extents = maxs.astype(np.float64)
     extents -= mins
     fps = segment_fps(

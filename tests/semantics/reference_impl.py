@@ -370,6 +370,14 @@ def ref_extract_instances_with_assignment(scan: Scan, config: SemanticsConfig) -
     np.cumsum(point_counts[:-1], out=starts[1:])
 
     centroids = np.add.reduceat(pts_sorted, starts, axis=0, dtype=np.float64) / point_counts[:, None]
+    if config.centroid_voxel_m is not None:  # mean over occupied voxels of each voxel's mean point
+        for seg, (s0, c0) in enumerate(zip(starts, point_counts)):
+            q = pts_sorted[s0 : s0 + c0].astype(np.float64)
+            _, inv = np.unique(np.floor(q / config.centroid_voxel_m).astype(np.int64), axis=0, return_inverse=True)
+            inv = inv.ravel()
+            vox = np.zeros((inv.max() + 1, 3))
+            np.add.at(vox, inv, q)
+            centroids[seg] = (vox / np.bincount(inv)[:, None]).mean(0)
     extents = np.maximum.reduceat(pts_sorted, starts, axis=0).astype(np.float64)
     extents -= np.minimum.reduceat(pts_sorted, starts, axis=0)
     fps = ref_segment_fps(pts_sorted, starts, point_counts, k, max_candidates=config.fps_candidates, n_preferred=n_reps)

@@ -17,7 +17,7 @@ def test_street_scene_instances():
     rng = np.random.default_rng(0)
     parts = street_parts(rng)
     scan = make_scan(parts, frame_index=5)
-    ex = extract_instances_with_assignment(scan, CFG)
+    ex = extract_instances_with_assignment(scan, CFG.model_copy(update={"centroid_voxel_m": None}))
     inst = ex.instances
     # 2 cars (moving-car points merged into car A), building, pole; road/person excluded, tiny car too small,
     # far car beyond max_range_m
@@ -116,3 +116,18 @@ def test_full_uint32_labels_are_accepted_as_semantic_ids():
     full = replace(scan, semantic_raw=(scan.instance_id.astype(np.uint32) << 16) | scan.semantic_raw)
     a, b = extract_instances(scan, CFG), extract_instances(full, CFG)
     np.testing.assert_array_equal(a.centroids_m, b.centroids_m)
+
+
+def test_voxel_mean_centroid_counts_surface_not_returns():
+    """A wall sampled densely near the sensor and sparsely far away: the mean of the points leans to the near end,
+    the voxel-mean centroid sits at the wall's middle."""
+    rng = np.random.default_rng(1)
+    x = np.r_[rng.uniform(0.0, 2.0, 4000), rng.uniform(2.0, 10.0, 800)]  # 10 m wall, 5x denser on its first 2 m
+    wall = np.c_[x, np.full(x.size, 8.0), rng.uniform(0.0, 3.0, x.size)].astype(np.float32)
+    scan = make_scan([(wall, 50, 0)], frame_index=0)
+    by_points = extract_instances_with_assignment(scan, CFG.model_copy(update={"centroid_voxel_m": None})).instances
+    by_voxels = extract_instances_with_assignment(scan, CFG.model_copy(update={"centroid_voxel_m": 0.25})).instances
+    assert len(by_points) == len(by_voxels) == 1
+    assert by_points.centroids_m[0, 0] < 3.5  # (4000 * 1 + 800 * 6) / 4800 = 1.83
+    assert abs(by_voxels.centroids_m[0, 0] - 5.0) < 0.3
+    np.testing.assert_array_equal(by_points.point_counts, by_voxels.point_counts)
