@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from sgm_odometry.geometry.se3 import relative_poses
+from sgm_odometry.geometry.se3 import relative_poses, se3_inverse
 
 
 @dataclass(frozen=True)
@@ -63,7 +63,7 @@ def motion_statistics(T_world_lidar: NDArray[np.float64], min_step_m: float = 0.
     if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) < 3:
         raise ValueError(f"motion statistics need (N >= 3, 4, 4) poses, got shape {T.shape}")
     D = relative_poses(T)
-    E = np.linalg.inv(D[:-1]) @ D[1:]  # (N-2, 4, 4) constant-velocity errors
+    E = se3_inverse(D[:-1]) @ D[1:]  # (N-2, 4, 4) constant-velocity errors
     step = np.linalg.norm(D[:, :3, 3], axis=1)
     moving = (step[1:] >= min_step_m) & (step[:-1] >= min_step_m)
     if not moving.any():

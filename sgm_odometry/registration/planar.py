@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from sgm_odometry.geometry.se3 import se3_orthonormalized
+from sgm_odometry.geometry.se3 import rotation_angle_rad, se3_from_rt, se3_inverse, se3_orthonormalized
 from sgm_odometry.registration import _planar_kernels as K
 
 Array = NDArray[np.float64]
@@ -115,20 +115,11 @@ class PlanarVoxelMap:
 
 
 def _exp_se3(dx: Array) -> Array:
-    """(4, 4) transform of a (6,) increment (translation, rotation vector): rotation by Rodrigues, translation as is
-    (KISS-ICP's update applies the increment the same way)."""
-    T = np.eye(4)
-    w = dx[3:]
-    th = float(np.linalg.norm(w))
-    if th < 1e-12:
-        Rm = np.eye(3)
-    else:
-        k = w / th
-        Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-        Rm = np.eye(3) + np.sin(th) * Kx + (1.0 - np.cos(th)) * (Kx @ Kx)
-    T[:3, :3] = Rm
-    T[:3, 3] = dx[:3]
-    return T
+    """(4, 4) transform of a (6,) increment (translation, rotation vector): rotation by the rotation vector,
+    translation as is (KISS-ICP's update applies the increment the same way)."""
+    from scipy.spatial.transform import Rotation
+
+    return se3_from_rt(Rotation.from_rotvec(dx[3:]).as_matrix(), dx[:3])
 
 
 def align_point_to_plane(
@@ -153,6 +144,7 @@ def align_point_to_plane(
     T = np.array(T_initial_guess, dtype=np.float64)
     if voxel_map.empty() or len(source_m) == 0:
         return T, 0
+    source_m = np.ascontiguousarray(source_m, dtype=np.float64)  # once, not per iteration
     it = 0
     recent: list[Array] = []
     for it in range(1, int(max_iterations) + 1):
@@ -177,6 +169,5 @@ CYCLE_CHECK = 4  # poses remembered for the limit-cycle test
 
 def _pose_distance(A: Array, B: Array) -> float:
     """sqrt(|dt|^2 + dtheta^2) between two poses [m, rad] (the increment norm's measure)."""
-    D = np.linalg.solve(A, B)
-    c = float(np.clip((np.trace(D[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))
-    return float(np.sqrt(float(D[:3, 3] @ D[:3, 3]) + np.arccos(c) ** 2))
+    D = se3_inverse(A) @ B
+    return float(np.sqrt(float(D[:3, 3] @ D[:3, 3]) + float(rotation_angle_rad(D[:3, :3])) ** 2))
