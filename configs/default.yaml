@@ -68,6 +68,7 @@ matching:
   - 16
   - 32
   attention_heads: 4
+  attention_dim: null
   attention_residual: true
   attention_ffn: false
   self_attention_geometry: distance
@@ -287,6 +288,8 @@ training:
   grad_clip_norm: 1.0
   ema_decay: 0.0
   threads: 2
+  distill_from: null
+  distill_weight: 0.5
   max_minutes: 60.0
   select_metric: val_f1
   augment:

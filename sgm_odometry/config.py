@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from sgm_odometry.errors import ConfigError
 
@@ -278,6 +278,10 @@ class MatchingConfig(_Strict):
     tnet: bool = Field(True, description="estimate a 3x3 input transform H per instance (PointNet T-Net)")
     tnet_dims: list[int] = Field(default_factory=lambda: [16, 32], min_length=1, description="T-Net shared-MLP widths")
     attention_heads: int = Field(4, ge=1, description="heads of the self/cross attention (the paper uses one)")
+    attention_dim: int | None = Field(
+        None, ge=1, description="width of the attention's queries, keys and values (null: the feature width, the last "
+        "gcn_dims); the products with the instance x instance attention matrices scale with it (needs attention_residual)"
+    )
     attention_residual: bool = Field(
         True, description="projected residual + LayerNorm around attention (false: the paper's plain weighted sum)"
     )
@@ -327,6 +331,15 @@ class MatchingConfig(_Strict):
         if dims and dims[-1] % v:
             raise ValueError(f"attention_heads must divide the feature width {dims[-1]} (last gcn_dims)")
         return v
+
+    @model_validator(mode="after")
+    def _attention_dim_ok(self) -> "MatchingConfig":
+        if self.attention_dim is not None:
+            if self.attention_dim % self.attention_heads:
+                raise ValueError(f"attention_dim {self.attention_dim} must be a multiple of attention_heads {self.attention_heads}")
+            if not self.attention_residual and self.attention_dim != self.gcn_dims[-1]:
+                raise ValueError("attention_dim other than the feature width needs attention_residual: true (the output projection)")
+        return self
 
 
 class LoopDescriptorConfig(_Strict):
@@ -526,6 +539,12 @@ class TrainingConfig(_Strict):
         "step, decay per step (0: off); validation and the exported weights then use the average",
     )
     threads: int = Field(2, ge=1, description="torch CPU threads while training")
+    distill_from: str | None = Field(
+        None, description="teacher weights file (any DeepSGM architecture, e.g. a wider network): the loss adds the "
+        "cross-entropy of the student's assignment rows and columns to the teacher's on the same pairs (knowledge "
+        "distillation; null: off)",
+    )
+    distill_weight: float = Field(0.5, ge=0.0, le=1.0, description="loss = (1 - w) ground-truth loss + w distillation loss")
     max_minutes: float = Field(60.0, ge=0.0, description="stop starting epochs once the next would exceed this (0: no limit)")
     select_metric: Literal["val_f1", "val_loss"] = Field(
         "val_f1", description="best checkpoint: highest F1 of validation IP/IR at T, or lowest validation loss"

@@ -35,6 +35,31 @@ def matching_loss(log_assignment: Tensor, targets: MatchTargets) -> Tensor:
     return (nll[has] / count[has].to(nll.dtype)).mean()
 
 
+def distillation_loss(log_student: Tensor, log_teacher: Tensor) -> Tensor:
+    """Cross-entropy of the student's assignment to the teacher's, both (B, M+1, N+1) log assignments of the
+    same pairs (dustbin last, padding -inf): -sum_j P^t_ij log P^s_ij over each real row i of X and likewise over
+    each real column j of Y (each sums to 1 over the other side plus its dustbin), averaged per pair, then
+    over pairs. The teacher is a constant (no gradient)."""
+    if log_student.shape != log_teacher.shape:
+        raise ValueError(f"student {tuple(log_student.shape)} and teacher {tuple(log_teacher.shape)} assignments differ in shape")
+    m, n = log_student.shape[1] - 1, log_student.shape[2] - 1
+    lt = log_teacher.detach()
+    pt = lt.exp()
+    real = torch.isfinite(lt)
+    zero = torch.zeros((), dtype=log_student.dtype, device=log_student.device)
+    ce = torch.where(real, -pt * log_student, zero)  # 0 on padding (never 0 * -inf)
+    rows_x = torch.isfinite(lt[:, :m, n])  # (B, M): real rows of X (their dustbin entry is finite)
+    cols_y = torch.isfinite(lt[:, m, :n])  # (B, N)
+    row_ce = ce[:, :m, :].sum(2)  # (B, M)
+    col_ce = ce[:, :, :n].sum(1)  # (B, N)
+    count = rows_x.sum(1) + cols_y.sum(1)
+    total = torch.where(rows_x, row_ce, zero).sum(1) + torch.where(cols_y, col_ce, zero).sum(1)
+    has = count > 0
+    if not bool(has.any()):
+        return log_student.sum() * 0.0
+    return (total[has] / count[has].to(total.dtype)).mean()
+
+
 def match_accuracy(log_assignment: Tensor, targets: MatchTargets) -> Tensor:
     """Fraction of known rows of X whose argmax (over Y and the dustbin) is their target column."""
     m = log_assignment.shape[1] - 1

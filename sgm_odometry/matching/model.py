@@ -24,6 +24,7 @@ attention keys and from Sinkhorn marginals, and their features are zeroed after 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -433,37 +434,43 @@ class AttentionLayer(nn.Module):
     """Attention of queries x (B, L, d) over a source set (B, S, d) (paper eq. 5-12).
 
     Self-attention: source = x (same scene); cross-attention: source = the other scene. q = W1 x + b1,
-    [k; v] = [W2; W3] src + b. With ``residual`` the message is projected and added back with LayerNorm
+    [k; v] = [W2; W3] src + b, each of width a = ``inner_dim`` (default d; smaller is cheaper: the products
+    with the L x S attention matrix scale with a). With ``residual`` the message is projected and added back with LayerNorm
     (and, with ``ffn``, a feed-forward block); without, the output is the plain weighted sum of values as in
     the paper. Padded sources get zero weight.
     """
 
-    def __init__(self, dim: int, heads: int, residual: bool, ffn: bool = False, geo_dim: int = 0) -> None:
+    def __init__(self, dim: int, heads: int, residual: bool, ffn: bool = False, geo_dim: int = 0,
+                 inner_dim: int | None = None) -> None:
         super().__init__()
+        inner = dim if inner_dim is None else inner_dim
+        if inner % heads or (not residual and inner != dim):
+            raise ValueError(f"attention width {inner}: must be a multiple of the {heads} heads (and {dim} without residual)")
         self.heads = heads
-        self.q = nn.Linear(dim, dim)
-        self.kv = nn.Linear(dim, 2 * dim)
+        self.inner_dim = inner
+        self.q = nn.Linear(dim, inner)
+        self.kv = nn.Linear(dim, 2 * inner)
         self.geo: nn.Parameter | None = None
         if geo_dim:  # per head (dh, G): logit_ij += q_i^h W_h r_ij (query-dependent geometric term)
-            self.geo = nn.Parameter(torch.randn(heads, dim // heads, geo_dim) / math.sqrt(geo_dim))
+            self.geo = nn.Parameter(torch.randn(heads, inner // heads, geo_dim) / math.sqrt(geo_dim))
         self.residual = residual
         self.ffn: nn.Sequential | None = None
         if residual:
-            self.proj = nn.Linear(dim, dim)
+            self.proj = nn.Linear(inner, dim)
             self.norm1 = nn.LayerNorm(dim)
             if ffn:
                 self.ffn = nn.Sequential(nn.Linear(dim, 2 * dim), nn.ReLU(), nn.Linear(2 * dim, dim))
                 self.norm2 = nn.LayerNorm(dim)
 
     def project_query(self, x: Tensor) -> Tensor:
-        """Queries (B, h, L, dh) of x (B, L, d)."""
-        bsz, length, dim = x.shape
-        return self.q(x).view(bsz, length, self.heads, dim // self.heads).transpose(1, 2)
+        """Queries (B, h, L, dh) of x (B, L, d), dh = inner_dim / h."""
+        bsz, length, _ = x.shape
+        return self.q(x).view(bsz, length, self.heads, self.inner_dim // self.heads).transpose(1, 2)
 
     def project_source(self, src: Tensor) -> tuple[Tensor, Tensor]:
         """Keys and values (B, h, S, dh) each of the source set src (B, S, d)."""
-        bsz, s_len, dim = src.shape
-        k, v = self.kv(src).view(bsz, s_len, 2, self.heads, dim // self.heads).permute(2, 0, 3, 1, 4)
+        bsz, s_len, _ = src.shape
+        k, v = self.kv(src).view(bsz, s_len, 2, self.heads, self.inner_dim // self.heads).permute(2, 0, 3, 1, 4)
         return k, v
 
     def geo_query(self, q: Tensor) -> Tensor:
@@ -476,8 +483,7 @@ class AttentionLayer(nn.Module):
         """The layer's output for queries x (B, L, d) from projected q (B, h, L, dh) and a source's k, v
         (B, h, S, dh) (:meth:`project_query` / :meth:`project_source`, so a scene's projections can be cached).
         The geometric term comes from ``geo`` (B, L, G, S), or precomputed as ``geo_bias`` (B, h, L, S)."""
-        bsz, length, dim = x.shape
-        dh = dim // self.heads
+        bsz, length, _ = x.shape
         # softmax(q k^T / sqrt(dh) + bias) v; bias -1e9 on padded keys: exp underflows to exactly 0, and a
         # source without any real key still gives finite (uniform) weights instead of NaN. Without padding
         # (a single scene at inference) the mask is left out.
@@ -491,7 +497,7 @@ class AttentionLayer(nn.Module):
                 geo_bias = torch.matmul(self.geo_query(q), geo).transpose(1, 2)  # (B, L, h, S) -> (B, h, L, S)
             bias = geo_bias if bias is None else bias + geo_bias
         msg = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)  # (B, h, L, dh)
-        msg = msg.transpose(1, 2).reshape(bsz, length, dim)
+        msg = msg.transpose(1, 2).reshape(bsz, length, self.inner_dim)
         if self.residual:
             out = self.norm1(x + self.proj(msg))
             if self.ffn is not None:
@@ -515,6 +521,29 @@ def _pad_to(t: Tensor, length: int, dim: int, value: float | int | bool = 0) -> 
     shape = list(t.shape)
     shape[dim] = extra
     return torch.cat([t, torch.full(shape, value, dtype=t.dtype, device=t.device)], dim)
+
+
+def _union_of_scenes(batches: Sequence[InstanceBatch]) -> InstanceBatch | None:
+    """Single unpadded scenes (B = 1, every node with k real neighbours, same k) as one (1, sum L) scene whose
+    graph is the disjoint union of theirs; None when they do not qualify (or there is only one)."""
+    if len(batches) < 2:
+        return None
+    k, points = batches[0].neighbors.shape[2], batches[0].points_m.shape[2]
+    for b in batches:
+        if (b.batch_size != 1 or b.neighbors.shape[2] != k or b.points_m.shape[2] != points or not bool(b.mask.all())
+                or not bool((b.neighbors >= 0).all())):
+            return None
+    offsets, start = [], 0
+    for b in batches:
+        offsets.append(start)
+        start += b.max_instances
+    return InstanceBatch(
+        torch.cat([b.centroids_m for b in batches], 1),
+        torch.cat([b.one_hot for b in batches], 1),
+        torch.cat([b.points_m for b in batches], 1),
+        torch.cat([b.neighbors + off for b, off in zip(batches, offsets)], 1),
+        torch.cat([b.mask for b in batches], 1),
+    )
 
 
 def _stack_sides(x: InstanceBatch, y: InstanceBatch) -> InstanceBatch:
@@ -569,9 +598,10 @@ class DeepSGM(nn.Module):
         for kind in self.kinds:
             if cfg.use_self_attention:
                 self.self_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual, cfg.attention_ffn,
-                                                           geo_dim=self.geo_dim)
+                                                           geo_dim=self.geo_dim, inner_dim=cfg.attention_dim)
             if cfg.use_cross_attention:
-                self.cross_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual, cfg.attention_ffn)
+                self.cross_attention[kind] = AttentionLayer(self.dim, cfg.attention_heads, cfg.attention_residual, cfg.attention_ffn,
+                                                            inner_dim=cfg.attention_dim)
         feat = self.dim * len(self.kinds)
         self.feature_dim = feat
         self.affinity = nn.Parameter(torch.eye(feat))
@@ -599,7 +629,10 @@ class DeepSGM(nn.Module):
     def encode_scenes(self, batch: InstanceBatch) -> dict[str, Tensor]:
         """Per-kind features after self-attention, {kind: (B, L, d)}: everything that depends on one scene
         alone (encoders + self-attention), so a scene can be encoded once and matched against many."""
-        enc = self.encode(batch)
+        return self._self_attend(self.encode(batch), batch)
+
+    def _self_attend(self, enc: dict[str, Tensor], batch: InstanceBatch) -> dict[str, Tensor]:
+        """Self-attention of every kind of :meth:`encode`'s output ``enc`` for ``batch``."""
         mask = batch.mask
         kinds = [k for k in self.kinds if k in self.self_attention]
         if not kinds:
@@ -653,7 +686,26 @@ class DeepSGM(nn.Module):
         """Inference cache of B scenes: per kind ``kind`` the features after self-attention (B, L, d) and, with
         cross-attention, their cross-attention query ``kind:q`` and key / value ``kind:k``, ``kind:v``
         (B, h, L, dh): everything of the network that depends on one scene alone."""
-        enc = self.encode_scenes(batch)
+        return self._cross_cache(self.encode_scenes(batch), batch)
+
+    def scene_caches(self, batches: Sequence[InstanceBatch]) -> list[dict[str, Tensor]]:
+        """:meth:`scene_cache` of each of several scenes. At inference, when every batch is one unpadded scene
+        with the same neighbour count, the per-instance encoders (both GCNs on the disjoint union of the kNN
+        graphs, the shape branch) run once over all of them: fewer and larger products, the same values."""
+        union = None if self.training else _union_of_scenes(batches)
+        if union is None:
+            return [self.scene_cache(b) for b in batches]
+        enc = self.encode(union)
+        out, start = [], 0
+        for b in batches:
+            n = b.max_instances
+            part = {k: v[:, start : start + n] for k, v in enc.items()}
+            out.append(self._cross_cache(self._self_attend(part, b), b))
+            start += n
+        return out
+
+    def _cross_cache(self, enc: dict[str, Tensor], batch: InstanceBatch) -> dict[str, Tensor]:
+        """:meth:`scene_cache` from the features after self-attention."""
         if self._stackable(self.cross_attention) and bool(batch.mask.all()):
             return self._stacked_cross_cache(enc)
         for kind in self.kinds:
@@ -693,7 +745,8 @@ class DeepSGM(nn.Module):
     def _stacked_params(self, which: str) -> dict[str, Tensor]:
         """Weights of the ``which`` (self / cross) attention layers of all kinds stacked along a leading
         kinds axis, input projections [q | k | v] transposed for baddbmm: w_in (K, d, 3d), b_in (K, 1, 3d),
-        w_out (K, d, d), b_out / gamma / beta (K, 1, d), geo (K, h, dh, G) / sqrt(dh) or absent.
+        w_in (K, d, 3a), w_out (K, a, d) for the attention width a, b_out / gamma / beta (K, 1, d), geo (K, h, dh, G) /
+        sqrt(dh) or absent.
         Cached until a parameter changes (version counters and storage, as :meth:`LinearBNAct.folded`)."""
         layers = [(self.self_attention if which == "self" else self.cross_attention)[k] for k in self.kinds]
         params = [t for layer in layers for t in layer.parameters()]
@@ -714,7 +767,7 @@ class DeepSGM(nn.Module):
             "beta": torch.stack([la.norm1.bias for la in layers])[:, None, :],
         }
         if layers[0].geo is not None:
-            dh = self.dim // layers[0].heads
+            dh = layers[0].inner_dim // layers[0].heads
             out["geo"] = torch.stack([la.geo for la in layers]) / math.sqrt(dh)  # type: ignore[misc]
         if key is not None:
             cache[which] = (key, out)
@@ -734,7 +787,8 @@ class DeepSGM(nn.Module):
         h = layer0.heads
         x = torch.stack([enc[k] for k in self.kinds])  # (K, B, L, d)
         _, bsz, length, d = x.shape
-        dh = d // h
+        a = layer0.inner_dim
+        dh = a // h
         qkv = torch.baddbmm(p["b_in"], x.view(kn, bsz * length, d), p["w_in"]).view(kn, bsz, length, 3, h, dh)
         q, k, v = (qkv[:, :, :, i].permute(0, 1, 3, 2, 4).reshape(kn * bsz, h, length, dh) for i in range(3))
         bias: Tensor | None = None
@@ -745,7 +799,7 @@ class DeepSGM(nn.Module):
             g = torch.bmm(qg.reshape(bsz * length, kn * h, -1), geo.view(bsz * length, self.geo_dim, length))
             bias = g.view(bsz, length, kn, h, length).permute(2, 0, 3, 1, 4).reshape(kn * bsz, h, length, length)
         msg = F.scaled_dot_product_attention(q, k, v, attn_mask=bias)  # (K*B, h, L, dh)
-        msg = msg.transpose(1, 2).reshape(kn, bsz * length, d)
+        msg = msg.transpose(1, 2).reshape(kn, bsz * length, a)
         out = self._stacked_out(p, x.view(kn, bsz * length, d), msg, layer0.norm1.eps).view(kn, bsz, length, d)
         res = dict(enc)
         res["stack:feat"] = out
@@ -763,7 +817,7 @@ class DeepSGM(nn.Module):
         if x is None:
             x = torch.stack([enc[k] for k in self.kinds])
         _, bsz, length, d = x.shape
-        dh = d // h
+        dh = self.cross_attention[self.kinds[0]].inner_dim // h
         qkv = torch.baddbmm(p["b_in"], x.reshape(kn, bsz * length, d), p["w_in"]).view(kn, bsz, length, 3, h, dh)
         q, k, v = (qkv[:, :, :, i].permute(0, 1, 3, 2, 4).reshape(kn * bsz, h, length, dh) for i in range(3))
         out = dict(enc)
@@ -784,7 +838,8 @@ class DeepSGM(nn.Module):
         n = yf.shape[2]
         mx = F.scaled_dot_product_attention(cx["stack:q"], cy["stack:k"], cy["stack:v"])  # (K*B, h, M, dh)
         my = F.scaled_dot_product_attention(cy["stack:q"], cx["stack:k"], cx["stack:v"])
-        msg = torch.cat([mx.transpose(1, 2).reshape(kn, bsz * m, d), my.transpose(1, 2).reshape(kn, bsz * n, d)], 1)
+        a = self.cross_attention[self.kinds[0]].inner_dim
+        msg = torch.cat([mx.transpose(1, 2).reshape(kn, bsz * m, a), my.transpose(1, 2).reshape(kn, bsz * n, a)], 1)
         x = torch.cat([xf.reshape(kn, bsz * m, d), yf.reshape(kn, bsz * n, d)], 1)
         out = self._stacked_out(p, x, msg, eps)  # (K, B*(M+N), d)
         ox = out[:, : bsz * m].reshape(kn, bsz, m, d).permute(1, 2, 0, 3).reshape(bsz, m, kn * d)

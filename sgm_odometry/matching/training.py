@@ -13,6 +13,11 @@ updated after every step, which smooths the epoch-to-epoch swings of the IP / IR
 the hard matches at T (mutual, P > T; IP with beta = 1 m), the fraction of pairs registered by RANSAC on the
 matches (RTE < 2 m, RRE < 5 deg), per distance group.
 
+With ``training.distill_from`` (knowledge distillation, e.g. a narrower network from a wider trained one) the
+loss mixes in the cross-entropy of the student's assignment rows and columns to the teacher's on the same
+augmented pairs (:func:`~sgm_odometry.matching.loss.distillation_loss`), weight ``training.distill_weight``;
+the teacher's architecture comes from its weights file.
+
 Outputs in ``out_dir``: ``checkpoint.pt`` (last epoch: model, optimiser, scheduler, epoch, RNG states,
 history), ``deepsgm.pt`` (best epoch, :func:`save_weights` format, loadable by :class:`DeepSGMMatcher`),
 ``history.json`` and ``curves.png``.
@@ -33,11 +38,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from sgm_odometry.config import Config
+from sgm_odometry.config import Config, MatchingConfig
 from sgm_odometry.datasets.synthetic import simulation_seed
 from sgm_odometry.errors import DataError, ModelError
 from sgm_odometry.matching.batching import collate_instances, collate_matches
-from sgm_odometry.matching.loss import matching_loss
+from sgm_odometry.matching.loss import distillation_loss, matching_loss
 from sgm_odometry.matching.matcher import architecture_hash, class_names_of, hard_matches, read_weights, save_weights
 from sgm_odometry.matching.model import DeepSGM, ablation_name
 from sgm_odometry.matching.pair_dataset import (
@@ -305,6 +310,32 @@ def init_from_weights(model: DeepSGM, path: Path | str, class_names: tuple[str, 
             "source_seed": src.get("seed"), "optimizer": "fresh (Adam state, learning-rate schedule and epochs restart)"}
 
 
+def load_teacher(path: Path | str, class_names: tuple[str, ...], device: torch.device | str = "cpu") -> DeepSGM:
+    """The network of a weights file in eval mode, built from the architecture stored in the file (any width),
+    for knowledge distillation. Raises ModelError: unreadable file, other class list, unusable architecture."""
+    from pydantic import ValidationError
+
+    from sgm_odometry.matching.matcher import _LATER_KEYS
+
+    path = Path(path)
+    meta, state = read_weights(path, device)
+    if tuple(meta.get("class_names", ())) != tuple(class_names):
+        raise ModelError(f"{path}: teacher was trained for classes {meta.get('class_names')}, config semantics.classes is {list(class_names)}")
+    arch = dict(meta.get("architecture", {}))
+    for key, (legacy, _) in _LATER_KEYS.items():  # files from before a key existed have its legacy value
+        arch.setdefault(key, legacy)
+    try:
+        cfg = MatchingConfig(**arch)
+        teacher = DeepSGM(cfg, len(class_names)).to(device)
+        teacher.load_state_dict(state)
+    except (ValidationError, RuntimeError, TypeError) as err:
+        first = (str(err).strip().splitlines() or [""])[0][:200]
+        raise ModelError(f"{path}: cannot build the teacher network from the file's architecture ({first})") from None
+    for prm in teacher.parameters():
+        prm.requires_grad_(False)
+    return teacher.eval()
+
+
 @dataclass
 class TrainResult:
     """Outcome of :func:`train_matcher`.
@@ -460,6 +491,9 @@ def train_matcher(
         elif resume and "ema" in blob:
             raise ModelError(f"{ckpt_path}: checkpoint was trained with a weight average; resume with its "
                              "training.ema_decay")
+        teacher = load_teacher(tc.distill_from, names, dev) if tc.distill_from else None
+        if teacher is not None:
+            log.info("distilling from %s (weight %.2f)", tc.distill_from, tc.distill_weight)
         aug = AugmentSettings(**tc.augment.model_dump())
         sampler = PairSampler(train_sequences, tc.pair_bin_edges_m, tc.pair_bin_weights)
         val_sampler = PairSampler(val_sequences, tc.pair_bin_edges_m, tc.pair_bin_weights)
@@ -487,7 +521,13 @@ def train_matcher(
                        disable=progress is False if progress is not None else None)
             for chunk in bar:
                 bx, by, tg = _batch(chunk, dev)
-                loss = matching_loss(model(bx, by), tg)
+                log_p = model(bx, by)
+                loss = matching_loss(log_p, tg)
+                if teacher is not None:
+                    with torch.no_grad():
+                        log_t = teacher(bx, by)
+                    w = tc.distill_weight
+                    loss = (1.0 - w) * loss + w * distillation_loss(log_p, log_t)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if tc.grad_clip_norm > 0:

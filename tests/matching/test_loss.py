@@ -73,3 +73,23 @@ def test_model_learns_matching_that_carries_over_to_unseen_pairs() -> None:
     loss1, acc1 = _evaluate(model, *held)
     assert loss1 < 0.25 * loss0, (loss0, loss1)
     assert acc1 >= max(0.8, acc0 + 0.05), (acc0, acc1)
+
+
+def test_distillation_loss_is_smallest_at_the_teacher_and_ignores_padding() -> None:
+    from sgm_odometry.matching.loss import distillation_loss
+
+    bx, by, _ = batch(pairs(3, (9, 14)))
+    g = torch.Generator().manual_seed(0)
+    s_t = torch.randn(2, bx.max_instances, by.max_instances, generator=g)
+    s_o = torch.randn(2, bx.max_instances, by.max_instances, generator=g)
+    lt = log_sinkhorn(s_t, torch.tensor(1.0), bx.mask, by.mask, 50)
+    lo = log_sinkhorn(s_o, torch.tensor(1.0), bx.mask, by.mask, 50)
+    at_teacher, other = float(distillation_loss(lt, lt)), float(distillation_loss(lo, lt))
+    assert math.isfinite(at_teacher) and other > at_teacher + 0.1  # cross-entropy >= entropy, = only at the teacher
+    s = s_o.clone().requires_grad_(True)
+    distillation_loss(log_sinkhorn(s, torch.tensor(1.0), bx.mask, by.mask, 50), lt).backward()
+    assert torch.isfinite(s.grad).all() and float(s.grad.abs().sum()) > 0
+    pad_x = ~bx.mask
+    assert float(s.grad[pad_x].abs().sum()) == 0.0  # padded rows get no gradient
+    with pytest.raises(ValueError, match="shape"):
+        distillation_loss(lt[:, :-1], lt)

@@ -133,6 +133,7 @@ def test_ablations_run_and_gradients_reach_every_parameter(name: str) -> None:
         {"attention_residual": False, "attention_heads": 1, "tnet": False, "shape_points": 16},  # paper-literal
         {"attention_ffn": True, "gcn_aggregation": "sum", "spatial_features": "raw", "shape_frame": "sensor"},
         {"self_attention_geometry": "distance", "distance_embedding_dim": 8},
+        {"attention_dim": 32, "attention_heads": 2},  # attention narrower than the features
     ],
 )
 def test_other_variants_run_and_train(overrides: dict) -> None:
@@ -205,3 +206,30 @@ def test_distance_geometry_changes_the_output_and_old_files_keep_their_architect
     assert "self_attention_geometry" not in architecture_dict(MatchingConfig(self_attention_geometry="none"))
     arch = architecture_dict(MatchingConfig(self_attention_geometry="distance"))
     assert arch["self_attention_geometry"] == "distance" and arch["distance_embedding_dim"] == 24
+
+
+def test_narrow_attention_stacked_inference_equals_the_per_kind_path() -> None:
+    # the stacked inference path (scene_cache + cached_features) against the per-kind layers of features()
+    model = small_model(seed=3, attention_dim=32, attention_heads=2).eval()
+    p = pairs(12, (21,), extra_fraction=0.0, drop_fraction=0.0)[0]
+    bx, by = collate_instances([p.x], [p.graph_x]), collate_instances([p.y], [p.graph_y])
+    with torch.inference_mode():
+        cx, cy = model.scene_cache(bx), model.scene_cache(by)
+        assert "stack:q" in cx and cx["stack:q"].shape[-1] == 16  # 32 wide, 2 heads
+        fx, fy = model.cached_features(cx, bx.mask, cy, by.mask)
+        rx, ry = model.features(bx, by)
+    assert fx.shape == rx.shape and fx.shape[-1] == 3 * model.dim
+    assert torch.allclose(fx, rx, atol=1e-5) and torch.allclose(fy, ry, atol=1e-5)
+
+
+def test_attention_width_is_checked_and_absent_from_older_architectures() -> None:
+    from pydantic import ValidationError
+
+    from sgm_odometry.matching.matcher import architecture_dict
+
+    with pytest.raises(ValidationError, match="multiple of attention_heads"):
+        MatchingConfig(attention_dim=30, attention_heads=4)
+    with pytest.raises(ValidationError, match="attention_residual"):
+        MatchingConfig(attention_dim=64, attention_residual=False)
+    assert "attention_dim" not in architecture_dict(MatchingConfig(attention_dim=None))
+    assert architecture_dict(MatchingConfig(attention_dim=64, attention_heads=2))["attention_dim"] == 64

@@ -397,3 +397,40 @@ def test_weight_average_is_validated_exported_and_resumed(tmp_path: Path) -> Non
         train_matcher(tiny_config(learning_rate=3e-3), train, val, tmp_path / "ema", epochs=4, resume=True, progress=False)
     with pytest.raises(ModelError, match="weight average"):
         train_matcher(cfg, train, val, tmp_path / "plain", epochs=3, resume=True, progress=False)
+
+
+def test_distillation_pulls_a_narrower_student_towards_its_teacher(tmp_path: Path) -> None:
+    import torch
+
+    from sgm_odometry.errors import ModelError
+    from sgm_odometry.matching.loss import distillation_loss
+    from sgm_odometry.matching.model import DeepSGM
+    from sgm_odometry.matching.training import load_teacher, train_matcher
+
+    from .helpers import batch, pairs
+
+    train, val = [instance_sequence(12, 14)], [instance_sequence(13, 8)]
+    teacher_run = train_matcher(tiny_config(learning_rate=3e-3), train, val, tmp_path / "t", epochs=2, seed=0, progress=False)
+    base = tiny_config(learning_rate=3e-3, distill_from=str(teacher_run.weights_path), distill_weight=1.0).model_dump(mode="python")
+    student_cfg = config_from_dict({**base, "matching": {**base["matching"], "attention_dim": 16, "attention_heads": 2}})
+    names = tuple(student_cfg.semantics.classes)
+    teacher = load_teacher(teacher_run.weights_path, names)
+    assert teacher.cfg.attention_dim is None and not any(p.requires_grad for p in teacher.parameters())
+    plain_cfg = config_from_dict({**base, "training": {**base["training"], "distill_weight": 0.0},
+                                  "matching": {**base["matching"], "attention_dim": 16, "attention_heads": 2}})
+    from sgm_odometry.matching.training import load_checkpoint
+
+    def student(cfg: object, out: str) -> DeepSGM:
+        res = train_matcher(cfg, train, val, tmp_path / out, epochs=6, seed=0, progress=False)  # type: ignore[arg-type]
+        net = DeepSGM(student_cfg.matching, len(names)).eval()
+        net.load_state_dict(load_checkpoint(res.checkpoint_path)["model"])  # the last epoch (not the best by F1)
+        return net
+
+    distilled, plain = student(student_cfg, "s"), student(plain_cfg, "p")  # same seed, pairs and steps
+    bx, by, _ = batch(pairs(21, (12, 17)))
+    with torch.no_grad():
+        lt = teacher(bx, by)
+        d_distilled, d_plain = float(distillation_loss(distilled(bx, by), lt)), float(distillation_loss(plain(bx, by), lt))
+    assert d_distilled < d_plain
+    with pytest.raises(ModelError, match="classes"):
+        load_teacher(teacher_run.weights_path, names[:-1])

@@ -1,0 +1,146 @@
+"""Shrink trained DeepSGM weights to a narrower architecture (the start point of a fine-tune).
+
+Parameters whose name and shape agree are copied. Three reductions, each the usual way to shrink a trained
+network before fine-tuning it:
+
+* fewer attention heads of the same per-head width: every attention layer keeps the heads with the largest
+  value path ||W_o,h W_v,h||_F; a dropped head's value bias is a constant after the softmax (the weights of a
+  query sum to 1), so W_o,h b_v,h moves into the output bias;
+* a narrower last shape-MLP layer: the channels with the largest score are kept (:func:`shape_channel_scores`:
+  mean pooled activation over real instances times the norm of the channel's column in the head);
+* fewer RBFs in the self-attention's distance term: the per-head maps are refitted by least squares so that
+  the term agrees with the source's over distances 0 .. 1.3 x ``distance_embedding_max_m``.
+
+Zero-shot the result is worse than the source (e.g. simulated 07 IP 95.7 -> 69.1 % for v5 -> v6's start);
+it is meant for ``sgm-odometry train matcher --init-weights``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from sgm_odometry.config import MatchingConfig
+from sgm_odometry.matching.batching import InstanceBatch
+from sgm_odometry.matching.model import DeepSGM
+
+
+def _rbf(d_m: np.ndarray, dim: int, max_m: float) -> np.ndarray:
+    """(dim, len(d_m)) Gaussian RBF embedding of distances [m], as :func:`~sgm_odometry.matching.model.distance_embedding`."""
+    step = max_m / max(dim - 1, 1)
+    e = d_m[None, :] / step - np.arange(dim)[:, None]
+    return np.exp(np.maximum(-0.5 * e * e, -30.0))
+
+
+def refit_geo(geo: Tensor, dst_dim: int, max_m: float) -> Tensor:
+    """Geometric-term maps (h, dh, G) -> (h, dh, dst_dim) with geo' r'(d) ~ geo r(d), d in [0, 1.3 max_m] (least squares)."""
+    d = np.linspace(0.0, 1.3 * max_m, 2000)
+    r_src, r_dst = _rbf(d, geo.shape[-1], max_m), _rbf(d, dst_dim, max_m)
+    target = (geo.detach().double().numpy() @ r_src).reshape(-1, d.size)  # (h*dh, n)
+    sol, *_ = np.linalg.lstsq(r_dst.T, target.T, rcond=None)  # (dst_dim, h*dh)
+    return torch.from_numpy(sol.T.reshape(*geo.shape[:2], dst_dim)).to(geo.dtype)
+
+
+def prune_heads(state: dict[str, Tensor], prefix: str, heads_src: int, heads_dst: int) -> dict[str, Tensor]:
+    """Parameters of the attention layer ``prefix`` keeping ``heads_dst`` of its ``heads_src`` heads."""
+    wq, bq = state[f"{prefix}.q.weight"], state[f"{prefix}.q.bias"]
+    wkv, bkv = state[f"{prefix}.kv.weight"], state[f"{prefix}.kv.bias"]
+    wo, bo = state[f"{prefix}.proj.weight"], state[f"{prefix}.proj.bias"]
+    inner = wq.shape[0]
+    dh = inner // heads_src
+    wv, bv = wkv[inner:], bkv[inner:]
+
+    def cols(h: int) -> slice:
+        return slice(h * dh, (h + 1) * dh)
+
+    score = [float(torch.linalg.matrix_norm(wo[:, cols(h)] @ wv[cols(h)])) for h in range(heads_src)]
+    keep = sorted(int(h) for h in np.argsort(score, kind="stable")[::-1][:heads_dst])
+    rows = torch.cat([torch.arange(h * dh, (h + 1) * dh) for h in keep])
+    bias = bo.clone()
+    for h in range(heads_src):
+        if h not in keep:
+            bias += wo[:, cols(h)] @ bv[cols(h)]
+    out = {
+        f"{prefix}.q.weight": wq[rows], f"{prefix}.q.bias": bq[rows],
+        f"{prefix}.kv.weight": torch.cat([wkv[:inner][rows], wv[rows]]),
+        f"{prefix}.kv.bias": torch.cat([bkv[:inner][rows], bv[rows]]),
+        f"{prefix}.proj.weight": wo[:, rows], f"{prefix}.proj.bias": bias,
+    }
+    if f"{prefix}.geo" in state:
+        out[f"{prefix}.geo"] = state[f"{prefix}.geo"][keep]
+    return out
+
+
+def shape_channel_scores(model: DeepSGM, batches: Sequence[InstanceBatch]) -> Tensor:
+    """Score (C,) of each output channel of the last shape-MLP layer: its mean max-pooled activation over the
+    real instances of ``batches`` times the norm of its column in the shape head (weights alone without batches)."""
+    if model.shape_branch is None:
+        raise ValueError("the model has no shape branch")
+    head_norm = model.shape_branch.head.weight.detach().norm(dim=0)
+    if not batches:
+        return head_norm
+    mlp = model.shape_branch.mlp
+    captured: list[Tensor] = []
+    hook = mlp.register_forward_hook(lambda _m, _i, out: captured.append(out.detach()))
+    was_training = model.training
+    try:
+        # training-mode modules (eval mode folds the MLP into one call) with batch norm on running statistics
+        model.train()
+        for mod in model.modules():
+            if isinstance(mod, torch.nn.BatchNorm1d):
+                mod.eval()
+        with torch.no_grad():
+            for b in batches:
+                model.shape_branch(b.points_m, b.centroids_m, b.mask)
+    finally:
+        hook.remove()
+        model.train(was_training)
+    acts = torch.cat([c[b.mask] for c, b in zip(captured, batches)])
+    return acts.mean(0) * head_norm
+
+
+def shrink_state(state: dict[str, Tensor], src: MatchingConfig, dst: MatchingConfig, num_classes: int,
+                 shape_scores: Tensor | None = None) -> tuple[dict[str, Tensor], list[str]]:
+    """A state dict of ``DeepSGM(dst, num_classes)`` from the trained ``state`` of ``DeepSGM(src, num_classes)``.
+
+    Returns (state, keys left at their random initialisation). Raises ValueError for a reduction other than
+    the three supported ones (module docstring)."""
+    target = DeepSGM(dst, num_classes).state_dict()
+    dim = dst.gcn_dims[-1]
+    inner_src, inner_dst = src.attention_dim or src.gcn_dims[-1], dst.attention_dim or dim
+    new: dict[str, Tensor] = {}
+    if (dst.attention_heads, inner_dst) != (src.attention_heads, inner_src):
+        if inner_dst // dst.attention_heads != inner_src // src.attention_heads or dst.attention_heads > src.attention_heads:
+            raise ValueError(f"attention: only fewer heads of the source's width {inner_src // src.attention_heads} are supported")
+        for key in target:
+            if key.endswith(".q.weight") and key.startswith(("self_attention.", "cross_attention.")):
+                new.update(prune_heads(state, key[: -len(".q.weight")], src.attention_heads, dst.attention_heads))
+    if dst.distance_embedding_dim != src.distance_embedding_dim and dst.self_attention_geometry == "distance":
+        if dst.distance_embedding_max_m != src.distance_embedding_max_m:
+            raise ValueError("distance_embedding_max_m must stay the same")
+        for key in target:
+            if key.endswith(".geo"):
+                new[key] = refit_geo(new.get(key, state[key]), dst.distance_embedding_dim, src.distance_embedding_max_m)
+    if list(dst.shape_mlp_dims) != list(src.shape_mlp_dims):
+        if list(dst.shape_mlp_dims[:-1]) != list(src.shape_mlp_dims[:-1]) or dst.shape_mlp_dims[-1] > src.shape_mlp_dims[-1]:
+            raise ValueError("shape_mlp_dims: only a narrower last width is supported")
+        pre = f"shape_branch.mlp.layers.{len(src.shape_mlp_dims) - 1}"
+        scores = shape_scores if shape_scores is not None else state["shape_branch.head.weight"].norm(dim=0)
+        keep = torch.sort(torch.argsort(scores, descending=True, stable=True)[: dst.shape_mlp_dims[-1]]).values
+        new[f"{pre}.linear.weight"] = state[f"{pre}.linear.weight"][keep]
+        for t in ("weight", "bias", "running_mean", "running_var"):
+            new[f"{pre}.bn.{t}"] = state[f"{pre}.bn.{t}"][keep]
+        new["shape_branch.head.weight"] = state["shape_branch.head.weight"][:, keep]
+    missing = []
+    for key, value in target.items():
+        if key in new:
+            continue
+        if key in state and state[key].shape == value.shape:
+            new[key] = state[key]
+        else:
+            new[key] = value
+            missing.append(key)
+    return {k: v.clone() for k, v in new.items()}, missing
