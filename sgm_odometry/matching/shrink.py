@@ -5,7 +5,8 @@ network before fine-tuning it:
 
 * fewer attention heads of the same per-head width: every attention layer keeps the heads with the largest
   value path ||W_o,h W_v,h||_F; a dropped head's value bias is a constant after the softmax (the weights of a
-  query sum to 1), so W_o,h b_v,h moves into the output bias;
+  query sum to 1), so W_o,h b_v,h moves into the output bias; or the same heads, each narrower
+  (:func:`narrow_heads`: queries / keys projected onto their dominant subspace, the value path truncated by SVD);
 * a narrower last shape-MLP layer: the channels with the largest score are kept (:func:`shape_channel_scores`:
   mean pooled activation over real instances times the norm of the channel's column in the head);
 * fewer RBFs in the self-attention's distance term: the per-head maps are refitted by least squares so that
@@ -74,6 +75,89 @@ def prune_heads(state: dict[str, Tensor], prefix: str, heads_src: int, heads_dst
     return out
 
 
+def narrow_heads(state: dict[str, Tensor], prefix: str, heads: int, dh_dst: int,
+                 inputs: tuple[Tensor, Tensor] | None = None) -> dict[str, Tensor]:
+    """Parameters of the attention layer ``prefix`` with each of its ``heads`` heads narrowed to ``dh_dst`` dims.
+
+    Per head: queries and keys (and the distance term's map) are projected onto the dh_dst-dimensional
+    subspace P that carries most of their energy (eigenvectors of Q^T Q / tr + K^T K / tr over ``inputs``
+    (X_q (n, d), X_kv (n', d)), the inputs the layer's q and kv projections saw on real scenes; the weights'
+    own Gram matrices without them), queries scaled by sqrt(dh_dst / dh) so that the logits keep their scale
+    (the products are divided by sqrt(dh) per head); the value path W_o,h W_v,h is truncated to rank dh_dst by
+    SVD, its bias W_o,h b_v,h (a constant after the softmax) moved into the output bias."""
+    wq, bq = state[f"{prefix}.q.weight"].double(), state[f"{prefix}.q.bias"].double()
+    wkv, bkv = state[f"{prefix}.kv.weight"].double(), state[f"{prefix}.kv.bias"].double()
+    wo, bo = state[f"{prefix}.proj.weight"].double(), state[f"{prefix}.proj.bias"].double()
+    geo = state.get(f"{prefix}.geo")
+    inner = wq.shape[0]
+    dh = inner // heads
+    scale = (dh_dst / dh) ** 0.5
+    q_w, q_b, k_w, k_b, v_w, o_w, geo_new = [], [], [], [], [], [], []
+    bias = bo.clone()
+    for h in range(heads):
+        sl = slice(h * dh, (h + 1) * dh)
+        wq_h, bq_h, wk_h, bk_h = wq[sl], bq[sl], wkv[:inner][sl], bkv[:inner][sl]
+        if inputs is not None:
+            qh = inputs[0].double() @ wq_h.t() + bq_h
+            kh = inputs[1].double() @ wk_h.t() + bk_h
+            cq, ck = qh.t() @ qh, kh.t() @ kh
+        else:
+            cq, ck = wq_h @ wq_h.t(), wk_h @ wk_h.t()
+        gram = cq / cq.trace().clamp_min(1e-12) + ck / ck.trace().clamp_min(1e-12)
+        _, vecs = torch.linalg.eigh(gram)
+        proj = vecs[:, -dh_dst:]  # (dh, dh_dst), largest eigenvalues
+        q_w.append(scale * proj.t() @ wq_h)
+        q_b.append(scale * proj.t() @ bq_h)
+        k_w.append(proj.t() @ wk_h)
+        k_b.append(proj.t() @ bk_h)
+        if geo is not None:
+            geo_new.append(proj.t() @ geo[h].double())
+        wv_h, bv_h, wo_h = wkv[inner:][sl], bkv[inner:][sl], wo[:, sl]
+        u, sv, vt = torch.linalg.svd(wo_h @ wv_h, full_matrices=False)
+        root = sv[:dh_dst].sqrt()
+        o_w.append(u[:, :dh_dst] * root)
+        v_w.append(root[:, None] * vt[:dh_dst])
+        bias += wo_h @ bv_h
+    dt = state[f"{prefix}.q.weight"].dtype
+    out = {
+        f"{prefix}.q.weight": torch.cat(q_w), f"{prefix}.q.bias": torch.cat(q_b),
+        f"{prefix}.kv.weight": torch.cat([*k_w, *v_w]),
+        f"{prefix}.kv.bias": torch.cat([*k_b, torch.zeros(heads * dh_dst, dtype=torch.float64)]),
+        f"{prefix}.proj.weight": torch.cat(o_w, 1), f"{prefix}.proj.bias": bias,
+    }
+    if geo is not None:
+        out[f"{prefix}.geo"] = torch.stack(geo_new)
+    return {k: v.to(dt) for k, v in out.items()}
+
+
+def attention_inputs(model: DeepSGM, batches: Sequence[InstanceBatch]) -> dict[str, tuple[Tensor, Tensor]]:
+    """Per attention layer (``self_attention.<kind>`` / ``cross_attention.<kind>``) the inputs (X_q, X_kv) its
+    query and key/value projections see when each scene of ``batches`` (single unpadded scenes) is matched
+    against the next one (training-mode modules, batch norm on running statistics)."""
+    caught: dict[str, tuple[list[Tensor], list[Tensor]]] = {}
+    hooks = []
+    for which in ("self_attention", "cross_attention"):
+        for kind, layer in getattr(model, which).items():
+            name = f"{which}.{kind}"
+            caught[name] = ([], [])
+            hooks.append(layer.q.register_forward_pre_hook(lambda _m, a, n=name: caught[n][0].append(a[0].detach().reshape(-1, a[0].shape[-1]))))
+            hooks.append(layer.kv.register_forward_pre_hook(lambda _m, a, n=name: caught[n][1].append(a[0].detach().reshape(-1, a[0].shape[-1]))))
+    was_training = model.training
+    try:
+        model.train()
+        for mod in model.modules():
+            if isinstance(mod, torch.nn.BatchNorm1d):
+                mod.eval()
+        with torch.no_grad():
+            for a, b in zip(batches[:-1], batches[1:]):
+                model(a, b)
+    finally:
+        for hk in hooks:
+            hk.remove()
+        model.train(was_training)
+    return {k: (torch.cat(q), torch.cat(kv)) for k, (q, kv) in caught.items() if q and kv}
+
+
 def shape_channel_scores(model: DeepSGM, batches: Sequence[InstanceBatch]) -> Tensor:
     """Score (C,) of each output channel of the last shape-MLP layer: its mean max-pooled activation over the
     real instances of ``batches`` times the norm of its column in the shape head (weights alone without batches)."""
@@ -103,7 +187,8 @@ def shape_channel_scores(model: DeepSGM, batches: Sequence[InstanceBatch]) -> Te
 
 
 def shrink_state(state: dict[str, Tensor], src: MatchingConfig, dst: MatchingConfig, num_classes: int,
-                 shape_scores: Tensor | None = None) -> tuple[dict[str, Tensor], list[str]]:
+                 shape_scores: Tensor | None = None,
+                 attention_stats: dict[str, tuple[Tensor, Tensor]] | None = None) -> tuple[dict[str, Tensor], list[str]]:
     """A state dict of ``DeepSGM(dst, num_classes)`` from the trained ``state`` of ``DeepSGM(src, num_classes)``.
 
     Returns (state, keys left at their random initialisation). Raises ValueError for a reduction other than
@@ -113,11 +198,19 @@ def shrink_state(state: dict[str, Tensor], src: MatchingConfig, dst: MatchingCon
     inner_src, inner_dst = src.attention_dim or src.gcn_dims[-1], dst.attention_dim or dim
     new: dict[str, Tensor] = {}
     if (dst.attention_heads, inner_dst) != (src.attention_heads, inner_src):
-        if inner_dst // dst.attention_heads != inner_src // src.attention_heads or dst.attention_heads > src.attention_heads:
-            raise ValueError(f"attention: only fewer heads of the source's width {inner_src // src.attention_heads} are supported")
+        dh_src, dh_dst = inner_src // src.attention_heads, inner_dst // dst.attention_heads
+        same_width = dh_dst == dh_src and dst.attention_heads < src.attention_heads
+        same_heads = dst.attention_heads == src.attention_heads and dh_dst < dh_src
+        if not (same_width or same_heads):
+            raise ValueError(f"attention: only fewer heads of the source's width {dh_src} or the same {src.attention_heads} "
+                             "heads narrower are supported")
         for key in target:
             if key.endswith(".q.weight") and key.startswith(("self_attention.", "cross_attention.")):
-                new.update(prune_heads(state, key[: -len(".q.weight")], src.attention_heads, dst.attention_heads))
+                prefix = key[: -len(".q.weight")]
+                if same_width:
+                    new.update(prune_heads(state, prefix, src.attention_heads, dst.attention_heads))
+                else:
+                    new.update(narrow_heads(state, prefix, src.attention_heads, dh_dst, (attention_stats or {}).get(prefix)))
     if dst.distance_embedding_dim != src.distance_embedding_dim and dst.self_attention_geometry == "distance":
         if dst.distance_embedding_max_m != src.distance_embedding_max_m:
             raise ValueError("distance_embedding_max_m must stay the same")

@@ -8,7 +8,7 @@ import torch
 
 from sgm_odometry.config import MatchingConfig
 from sgm_odometry.matching.model import DeepSGM
-from sgm_odometry.matching.shrink import _rbf, refit_geo, shape_channel_scores, shrink_state
+from sgm_odometry.matching.shrink import _rbf, attention_inputs, refit_geo, shape_channel_scores, shrink_state
 
 from .helpers import N_CLASSES, batch, pairs
 
@@ -78,3 +78,33 @@ def test_shape_scores_see_the_pooled_activations() -> None:
     assert scores.shape == (24,) and torch.isfinite(scores).all() and (scores >= 0).all()
     weights_only = shape_channel_scores(model, [])
     assert torch.allclose(weights_only, model.shape_branch.head.weight.norm(dim=0))
+
+
+def test_narrowing_heads_is_exact_when_each_head_lives_in_a_smaller_subspace() -> None:
+    torch.manual_seed(5)
+    src = DeepSGM(SRC, N_CLASSES)
+    state = {k: v.clone() for k, v in src.state_dict().items()}
+    dh, keep = 8, 4  # 4 heads of 8 -> 4 heads of 4: coordinates 4..7 of every head carry nothing
+    for key in [k for k in state if k.endswith((".q.weight", ".q.bias", ".kv.weight", ".kv.bias"))]:
+        t = state[key]
+        for blk in range(t.shape[0] // dh):
+            t[blk * dh + keep:(blk + 1) * dh] = 0.0
+    for key in [k for k in state if k.endswith(".geo")]:
+        state[key][:, keep:] = 0.0
+    src.load_state_dict(state)
+    dst_cfg = SRC.model_copy(update={"attention_dim": 16})
+    batches = [batch(pairs(s, (11,)))[0] for s in (30, 31, 32)]
+    stats = attention_inputs(src, batches)
+    assert set(stats) == {f"{w}.{k}" for w in ("self_attention", "cross_attention") for k in src.kinds}
+    for with_stats in (None, stats):
+        new, missing = shrink_state(state, SRC, dst_cfg, N_CLASSES, attention_stats=with_stats)
+        assert not missing
+        dst = DeepSGM(dst_cfg, N_CLASSES)
+        dst.load_state_dict(new)
+        assert torch.allclose(_assignment(dst), _assignment(src), atol=1e-5)
+    torch.manual_seed(6)
+    full = DeepSGM(SRC, N_CLASSES)  # every coordinate used: narrowing is an approximation
+    new, _ = shrink_state(full.state_dict(), SRC, dst_cfg, N_CLASSES, attention_stats=attention_inputs(full, batches))
+    dst = DeepSGM(dst_cfg, N_CLASSES)
+    dst.load_state_dict(new)
+    assert not torch.allclose(_assignment(dst), _assignment(full), atol=1e-3)
