@@ -62,17 +62,17 @@ matching:
   shape_mlp_dims:
   - 16
   - 32
-  - 64
+  - 32
   tnet: true
   tnet_dims:
   - 16
   - 32
   attention_heads: 4
-  attention_dim: null
+  attention_dim: 64
   attention_residual: true
   attention_ffn: false
   self_attention_geometry: distance
-  distance_embedding_dim: 24
+  distance_embedding_dim: 12
   distance_embedding_max_m: 60.0
   use_shape_branch: true
   use_spatial_branch: true

@@ -273,14 +273,15 @@ class MatchingConfig(_Strict):
     shape_scale_m: float = Field(2.0, gt=0.0, description="centred instance points are divided by this")
     shape_points: int = Field(128, ge=1, description="at most this many FPS points per instance enter the shape branch")
     shape_mlp_dims: list[int] = Field(
-        default_factory=lambda: [16, 32, 64], min_length=1, description="PointNet shared-MLP widths (Linear+BN+ReLU) before max pooling"
+        default_factory=lambda: [16, 32, 32], min_length=1, description="PointNet shared-MLP widths (Linear+BN+ReLU) before max pooling"
     )
     tnet: bool = Field(True, description="estimate a 3x3 input transform H per instance (PointNet T-Net)")
     tnet_dims: list[int] = Field(default_factory=lambda: [16, 32], min_length=1, description="T-Net shared-MLP widths")
     attention_heads: int = Field(4, ge=1, description="heads of the self/cross attention (the paper uses one)")
     attention_dim: int | None = Field(
-        None, ge=1, description="width of the attention's queries, keys and values (null: the feature width, the last "
-        "gcn_dims); the products with the instance x instance attention matrices scale with it (needs attention_residual)"
+        64, ge=1, description="width of the attention's queries, keys and values (null: the feature width, the last "
+        "gcn_dims); the products with the instance x instance attention matrices scale with it (other than null needs "
+        "attention_residual)"
     )
     attention_residual: bool = Field(
         True, description="projected residual + LayerNorm around attention (false: the paper's plain weighted sum)"
@@ -292,7 +293,7 @@ class MatchingConfig(_Strict):
         "other instance of the scene (rigid-invariant, GeoTransformer-style), so features encode the whole layout, not "
         "only the kNN neighbourhood that partial overlap changes",
     )
-    distance_embedding_dim: int = Field(24, ge=1, description="Gaussian radial basis functions of the distance embedding")
+    distance_embedding_dim: int = Field(12, ge=1, description="Gaussian radial basis functions of the distance embedding")
     distance_embedding_max_m: float = Field(60.0, gt=0.0, description="RBF centres spread evenly over [0, this] m")
     use_shape_branch: bool = Field(True, description="PointNet shape branch (false: DeepSGM-1)")
     use_spatial_branch: bool = Field(True, description="spatial GCN on centroids (false: DeepSGM-2)")
@@ -338,7 +339,8 @@ class MatchingConfig(_Strict):
             if self.attention_dim % self.attention_heads:
                 raise ValueError(f"attention_dim {self.attention_dim} must be a multiple of attention_heads {self.attention_heads}")
             if not self.attention_residual and self.attention_dim != self.gcn_dims[-1]:
-                raise ValueError("attention_dim other than the feature width needs attention_residual: true (the output projection)")
+                raise ValueError(f"attention_residual: false (the paper's plain weighted sum) needs attention_dim: null (the feature "
+                                 f"width {self.gcn_dims[-1]}), not {self.attention_dim}")
         return self
 
 

@@ -46,6 +46,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pairs-per-epoch", type=int, metavar="N", help="training pairs per epoch")
     p.add_argument("--val-pairs", type=int, metavar="N", help="validation pairs")
     p.add_argument("--export", type=Path, metavar="PATH", help="also copy the best weights to PATH")
+    p.add_argument("--export-last", type=Path, metavar="PATH",
+                   help="matcher: also write the last epoch's network to PATH (e.g. after --resume with the epochs done)")
     p.add_argument("--init-weights", type=Path, metavar="PT",
                    help="fine-tune from this weights file (fresh optimiser). matcher: a deepsgm.pt of the same "
                         "architecture as the config's matching stage; segmenter: network, input normalisation, "
@@ -84,13 +86,17 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config_arg(args)
     if args.target == "segmenter":  # range-image segmenter (issue 8): sgm_odometry/cli/cmd_segment.py
         from sgm_odometry.cli.cmd_segment import run_train_segmenter
+        from sgm_odometry.errors import SgmError
+
+        if getattr(args, "export_last", None) is not None:
+            raise SgmError("--export-last is for `train matcher`; the segmenter's run folder keeps its best epoch")
 
         return run_train_segmenter(args, cfg, args.poses_dir or default_poses_dir())
     import shutil
     import time
 
     from sgm_odometry.errors import DataError
-    from sgm_odometry.matching.training import DataSpec, load_sequences, train_matcher
+    from sgm_odometry.matching.training import DataSpec, export_last_epoch, load_sequences, train_matcher
 
     cfg = _overridden(cfg, args)
     tc = cfg.training
@@ -126,6 +132,9 @@ def run(args: argparse.Namespace) -> int:
     if args.export is not None and res.weights_path is not None:
         args.export.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(res.weights_path, args.export)
+    if getattr(args, "export_last", None) is not None:
+        export_last_epoch(cfg, res.checkpoint_path, args.export_last, extra={"data": data_desc})
+        print(f"last epoch {res.epochs_done} -> {args.export_last}")
     b = res.best
     print(f"best epoch {res.best_epoch} of {res.epochs_done}: IP {b.get('val_ip_pct', float('nan')):.1f}%  "
           f"IR {b.get('val_ir_pct', float('nan')):.1f}%  registered {b.get('val_registered_pct', float('nan')):.1f}%  "

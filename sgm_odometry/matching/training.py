@@ -336,6 +336,34 @@ def load_teacher(path: Path | str, class_names: tuple[str, ...], device: torch.d
     return teacher.eval()
 
 
+def export_last_epoch(config: Config, checkpoint_path: Path | str, out_path: Path | str,
+                      extra: dict[str, Any] | None = None) -> Path:
+    """Write the network of a checkpoint's last epoch (its weight average with ``training.ema_decay``) as a
+    weights file, with that epoch's validation metrics in the metadata (the run's ``deepsgm.pt`` holds the best
+    epoch by ``training.select_metric`` instead). Raises ModelError: missing checkpoint or other architecture."""
+    names = class_names_of(config)
+    blob = load_checkpoint(Path(checkpoint_path))
+    if blob["architecture_hash"] != architecture_hash(config.matching, names):
+        raise ModelError(f"{checkpoint_path}: checkpoint architecture differs from the config's matching stage; "
+                         "export with the config it was trained with")
+    model = DeepSGM(config.matching, len(names))
+    if "ema" in blob:
+        avg = _make_ema(model, max(config.training.ema_decay, 1e-6))
+        avg.load_state_dict(blob["ema"])
+        model = avg.module
+    else:
+        model.load_state_dict(blob["model"])
+    history = json.loads(blob["history_json"])
+    last = history[-1] if history else {}
+    meta = {"epoch": int(blob["epoch"]), "selection": "last epoch of the run", "train_seconds": float(blob["train_seconds"]),
+            "validation": {k: v for k, v in last.items() if k.startswith("val_")},
+            "training": config.training.model_dump(mode="json"), "init_weights": json.loads(blob.get("init_json", "null")),
+            **(extra or {})}
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    return save_weights(model, out, names, extra=meta)
+
+
 @dataclass
 class TrainResult:
     """Outcome of :func:`train_matcher`.

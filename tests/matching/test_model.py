@@ -130,7 +130,7 @@ def test_ablations_run_and_gradients_reach_every_parameter(name: str) -> None:
 @pytest.mark.parametrize(
     "overrides",
     [
-        {"attention_residual": False, "attention_heads": 1, "tnet": False, "shape_points": 16},  # paper-literal
+        {"attention_residual": False, "attention_dim": None, "attention_heads": 1, "tnet": False, "shape_points": 16},  # paper-literal
         {"attention_ffn": True, "gcn_aggregation": "sum", "spatial_features": "raw", "shape_frame": "sensor"},
         {"self_attention_geometry": "distance", "distance_embedding_dim": 8},
         {"attention_dim": 32, "attention_heads": 2},  # attention narrower than the features
@@ -205,7 +205,7 @@ def test_distance_geometry_changes_the_output_and_old_files_keep_their_architect
     # the keys added for the geometric term stay out of the architecture (and hash) of the earlier network
     assert "self_attention_geometry" not in architecture_dict(MatchingConfig(self_attention_geometry="none"))
     arch = architecture_dict(MatchingConfig(self_attention_geometry="distance"))
-    assert arch["self_attention_geometry"] == "distance" and arch["distance_embedding_dim"] == 24
+    assert arch["self_attention_geometry"] == "distance" and arch["distance_embedding_dim"] == 12
 
 
 def test_narrow_attention_stacked_inference_equals_the_per_kind_path() -> None:
@@ -229,7 +229,8 @@ def test_attention_width_is_checked_and_absent_from_older_architectures() -> Non
 
     with pytest.raises(ValidationError, match="multiple of attention_heads"):
         MatchingConfig(attention_dim=30, attention_heads=4)
-    with pytest.raises(ValidationError, match="attention_residual"):
+    with pytest.raises(ValidationError, match="attention_dim: null"):
         MatchingConfig(attention_dim=64, attention_residual=False)
+    assert MatchingConfig(attention_dim=None, attention_residual=False).attention_dim is None
     assert "attention_dim" not in architecture_dict(MatchingConfig(attention_dim=None))
     assert architecture_dict(MatchingConfig(attention_dim=64, attention_heads=2))["attention_dim"] == 64

@@ -12,7 +12,7 @@ from sgm_odometry.matching.shrink import _rbf, attention_inputs, refit_geo, shap
 
 from .helpers import N_CLASSES, batch, pairs
 
-SRC = MatchingConfig(gcn_dims=[16, 16, 32], attention_heads=4, shape_mlp_dims=[8, 16, 24], tnet_dims=[8, 16])
+SRC = MatchingConfig(gcn_dims=[16, 16, 32], attention_dim=None, attention_heads=4, shape_mlp_dims=[8, 16, 24], tnet_dims=[8, 16])
 
 
 def _assignment(model: DeepSGM, seed: int = 3) -> torch.Tensor:

@@ -63,7 +63,7 @@ def instance_sequence(seed: int, n_frames: int, step_m: float = 1.5, n_world: in
 def tiny_config(**training: object) -> Config:
     tc = {"pairs_per_epoch": 16, "val_pairs": 8, "batch_size": 8, "threads": 1, "max_minutes": 0,
           "pair_bin_edges_m": [0.0, 4.0, 15.0], "pair_bin_weights": [0.5, 0.5], **training}
-    return config_from_dict({"training": tc, "matching": {"gcn_dims": [16, 16, 32], "shape_mlp_dims": [8, 16],
+    return config_from_dict({"training": tc, "matching": {"gcn_dims": [16, 16, 32], "attention_dim": None, "shape_mlp_dims": [8, 16],
                                                           "tnet_dims": [8], "sinkhorn_iterations": 20}})
 
 
@@ -434,3 +434,35 @@ def test_distillation_pulls_a_narrower_student_towards_its_teacher(tmp_path: Pat
     assert d_distilled < d_plain
     with pytest.raises(ModelError, match="classes"):
         load_teacher(teacher_run.weights_path, names[:-1])
+
+
+def test_export_last_epoch_writes_the_checkpoint_network(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import torch
+
+    from sgm_odometry.cli.app import main
+    from sgm_odometry.errors import ModelError
+    from sgm_odometry.matching.matcher import read_weights
+    from sgm_odometry.matching.training import export_last_epoch, load_checkpoint, train_matcher
+
+    train, val = [instance_sequence(14, 12)], [instance_sequence(15, 6)]
+    cfg = tiny_config(learning_rate=3e-3)
+    res = train_matcher(cfg, train, val, tmp_path / "r", epochs=3, seed=0, progress=False)
+    out = export_last_epoch(cfg, res.checkpoint_path, tmp_path / "last.pt")
+    meta, state = read_weights(out)
+    blob = load_checkpoint(res.checkpoint_path)
+    assert meta["extra"]["epoch"] == 3 and meta["extra"]["validation"]["val_loss"] == pytest.approx(res.history[-1]["val_loss"])
+    assert all(torch.equal(state[k], blob["model"][k]) for k in state)
+    other = config_from_dict({**cfg.model_dump(mode="python"), "matching": {"gcn_dims": [16, 16, 64]}})
+    with pytest.raises(ModelError, match="architecture"):
+        export_last_epoch(other, res.checkpoint_path, tmp_path / "x.pt")
+    # CLI: on a finished run, --resume with the epochs done trains nothing and exports the last epoch
+    cli_cfg = _tiny_cli_setup(tmp_path)
+    common = ["--data", str(tmp_path / "data"), "--train-sequences", "00", "--val-sequences", "06", "--frame-stride", "1",
+              "--pairs-per-epoch", "4", "--val-pairs", "2", "--cache", str(tmp_path / "cache"), "--config", str(cli_cfg),
+              "--out", str(tmp_path / "cli")]
+    assert main(["train", "matcher", *common, "--epochs", "2"]) == 0
+    assert main(["train", "matcher", *common, "--epochs", "2", "--resume", "--export-last", str(tmp_path / "cli_last.pt")]) == 0
+    assert read_weights(tmp_path / "cli_last.pt")[0]["extra"]["epoch"] == 2
+    capsys.readouterr()
+    rc = main(["train", "segmenter", "--out", str(tmp_path / "seg"), "--export-last", str(tmp_path / "s.pt")])
+    assert rc == 2 and "--export-last" in capsys.readouterr().err
