@@ -7,9 +7,8 @@ Synthetic instance sets (:func:`sgm_odometry.matching.synthetic.synthetic_pair`,
 on both sides, K = ``semantics.fps_points`` FPS points each, kNN graph with k = ``semantics.graph_knn``).
 Two figures per size, timed in alternation so that both see the same machine load:
 
-* ``pair``: ``match_detailed`` from scratch, i.e. both scans collated and encoded (their per-instance encoders
-  in one call), cross-attention, Sinkhorn and hard matches (matching two arbitrary scans, e.g. a loop candidate
-  seen for the first time);
+* ``pair``: ``match_detailed`` from scratch, i.e. both scans collated and encoded, cross-attention,
+  Sinkhorn and hard matches (matching two arbitrary scans, e.g. a loop candidate seen for the first time);
 * ``cached``: what odometry pays per frame: ``encode_scene`` of the new scan + ``match_encoded_detailed``
   against the previous scan's cached encoding.
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from sgm_odometry.config import Config, MatchingConfig
 from sgm_odometry.errors import ModelError
-from sgm_odometry.matching.batching import InstanceBatch, collate_instances
+from sgm_odometry.matching.batching import collate_instances
 from sgm_odometry.matching.model import RUNTIME_KEYS, DeepSGM, ablation_name
 from sgm_odometry.types import InstanceGraph, Instances, Matches
 
@@ -292,38 +292,19 @@ class DeepSGMMatcher:
         Raises:
             ModelError: no weights available, or instances built for another class list.
         """
-        return self.encode_scenes([(instances, graph)])[0]
-
-    def encode_scenes(self, scans: Sequence[tuple[Instances, InstanceGraph]]) -> list["SceneEncoding"]:
-        """:meth:`encode_scene` of each (instances, graph); the per-instance encoders of the valid scans run as
-        one call (:meth:`DeepSGM.scene_caches`), which is cheaper than encoding them one by one.
-
-        Raises:
-            ModelError: no weights available, or instances built for another class list (``scan i: ...``
-            when there are several).
-        """
         if not self.loaded:
             self.load_weights()
-        out: list[SceneEncoding | None] = []
-        todo: list[tuple[int, InstanceBatch]] = []
-        for i, (instances, graph) in enumerate(scans):
-            m = len(instances)
-            if instances.class_names != self.class_names:
-                where = f"scan {i}: " if len(scans) > 1 else ""
-                raise ModelError(f"{where}instances use classes {list(instances.class_names)}, config semantics.classes is {list(self.class_names)}")
-            if m < self.cfg.min_instances:
-                out.append(SceneEncoding(m, "too_few_instances", {}, None, self._token))
-            elif not (np.isfinite(instances.centroids_m).all() and np.isfinite(instances.fps_points_m).all()):
-                out.append(SceneEncoding(m, "non_finite_input", {}, None, self._token))
-            else:
-                out.append(None)
-                todo.append((i, collate_instances([instances], [graph], device=self.device)))
-        if todo:
-            with self._inference():
-                caches = self.model.scene_caches([b for _, b in todo])
-            for (i, batch), feats in zip(todo, caches):
-                out[i] = SceneEncoding(len(scans[i][0]), "ok", feats, batch.mask, self._token)
-        return [e for e in out if e is not None]
+        m = len(instances)
+        if instances.class_names != self.class_names:
+            raise ModelError(f"instances use classes {list(instances.class_names)}, config semantics.classes is {list(self.class_names)}")
+        if m < self.cfg.min_instances:
+            return SceneEncoding(m, "too_few_instances", {}, None, self._token)
+        if not (np.isfinite(instances.centroids_m).all() and np.isfinite(instances.fps_points_m).all()):
+            return SceneEncoding(m, "non_finite_input", {}, None, self._token)
+        batch = collate_instances([instances], [graph], device=self.device)
+        with self._inference():
+            feats = self.model.scene_cache(batch)
+        return SceneEncoding(m, "ok", feats, batch.mask, self._token)
 
     def match_encoded(self, enc_x: "SceneEncoding", enc_y: "SceneEncoding") -> Matches:
         """Hard matches (X rows, Y columns) between two :meth:`encode_scene` results."""
@@ -360,16 +341,19 @@ class DeepSGMMatcher:
 
     def match_detailed(self, inst_x: Instances, graph_x: InstanceGraph, inst_y: Instances, graph_y: InstanceGraph) -> MatchResult:
         """Matches plus the soft assignment matrix and a status (see :class:`MatchResult`); the same as
-        ``match_encoded_detailed(*encode_scenes([(X, graph X), (Y, graph Y)]))``, which equals matching
-        separate ``encode_scene`` results up to float rounding.
+        ``match_encoded_detailed(encode_scene(X), encode_scene(Y))``.
 
         Raises:
             ModelError: no weights available, or instances built for another class list.
         """
-        for side, inst in (("X", inst_x), ("Y", inst_y)):
-            if inst.class_names != self.class_names:
-                raise ModelError(f"scan {side}: instances use classes {list(inst.class_names)}, config semantics.classes is {list(self.class_names)}")
-        enc_x, enc_y = self.encode_scenes([(inst_x, graph_x), (inst_y, graph_y)])
+        try:
+            enc_x = self.encode_scene(inst_x, graph_x)
+        except ModelError as err:
+            raise ModelError(f"scan X: {err}") from None
+        try:
+            enc_y = self.encode_scene(inst_y, graph_y)
+        except ModelError as err:
+            raise ModelError(f"scan Y: {err}") from None
         return self.match_encoded_detailed(enc_x, enc_y)
 
 

@@ -24,7 +24,6 @@ attention keys and from Sinkhorn marginals, and their features are zeroed after 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -523,29 +522,6 @@ def _pad_to(t: Tensor, length: int, dim: int, value: float | int | bool = 0) -> 
     return torch.cat([t, torch.full(shape, value, dtype=t.dtype, device=t.device)], dim)
 
 
-def _union_of_scenes(batches: Sequence[InstanceBatch]) -> InstanceBatch | None:
-    """Single unpadded scenes (B = 1, every node with k real neighbours, same k) as one (1, sum L) scene whose
-    graph is the disjoint union of theirs; None when they do not qualify (or there is only one)."""
-    if len(batches) < 2:
-        return None
-    k, points = batches[0].neighbors.shape[2], batches[0].points_m.shape[2]
-    for b in batches:
-        if (b.batch_size != 1 or b.neighbors.shape[2] != k or b.points_m.shape[2] != points or not bool(b.mask.all())
-                or not bool((b.neighbors >= 0).all())):
-            return None
-    offsets, start = [], 0
-    for b in batches:
-        offsets.append(start)
-        start += b.max_instances
-    return InstanceBatch(
-        torch.cat([b.centroids_m for b in batches], 1),
-        torch.cat([b.one_hot for b in batches], 1),
-        torch.cat([b.points_m for b in batches], 1),
-        torch.cat([b.neighbors + off for b, off in zip(batches, offsets)], 1),
-        torch.cat([b.mask for b in batches], 1),
-    )
-
-
 def _stack_sides(x: InstanceBatch, y: InstanceBatch) -> InstanceBatch:
     """Both scenes of every pair in one (2B, L) batch, L = max(M, N), so shared weights run once."""
     length = max(x.max_instances, y.max_instances)
@@ -688,22 +664,6 @@ class DeepSGM(nn.Module):
         (B, h, L, dh): everything of the network that depends on one scene alone."""
         return self._cross_cache(self.encode_scenes(batch), batch)
 
-    def scene_caches(self, batches: Sequence[InstanceBatch]) -> list[dict[str, Tensor]]:
-        """:meth:`scene_cache` of each of several scenes. At inference, when every batch is one unpadded scene
-        with the same neighbour count, the per-instance encoders (both GCNs on the disjoint union of the kNN
-        graphs, the shape branch) run once over all of them: fewer and larger products, the same values."""
-        union = None if self.training else _union_of_scenes(batches)
-        if union is None:
-            return [self.scene_cache(b) for b in batches]
-        enc = self.encode(union)
-        out, start = [], 0
-        for b in batches:
-            n = b.max_instances
-            part = {k: v[:, start : start + n] for k, v in enc.items()}
-            out.append(self._cross_cache(self._self_attend(part, b), b))
-            start += n
-        return out
-
     def _cross_cache(self, enc: dict[str, Tensor], batch: InstanceBatch) -> dict[str, Tensor]:
         """:meth:`scene_cache` from the features after self-attention."""
         if self._stackable(self.cross_attention) and bool(batch.mask.all()):
@@ -744,12 +704,13 @@ class DeepSGM(nn.Module):
 
     def _stacked_params(self, which: str) -> dict[str, Tensor]:
         """Weights of the ``which`` (self / cross) attention layers of all kinds stacked along a leading
-        kinds axis, input projections [q | k | v] transposed for baddbmm: w_in (K, d, 3d), b_in (K, 1, 3d),
-        w_in (K, d, 3a), w_out (K, a, d) for the attention width a, b_out / gamma / beta (K, 1, d), geo (K, h, dh, G) /
-        sqrt(dh) or absent.
-        Cached until a parameter changes (version counters and storage, as :meth:`LinearBNAct.folded`)."""
+        kinds axis, input projections [q | k | v] transposed for baddbmm: w_in (K, d, 3a), b_in (K, 1, 3a), w_out
+        (K, a, d) for the attention width a, b_out / gamma / beta (K, 1, d), geo (K, h, dh, G) / sqrt(dh) or absent.
+        Cached until one of these parameters changes (version counters and storage, as :meth:`LinearBNAct.folded`)."""
         layers = [(self.self_attention if which == "self" else self.cross_attention)[k] for k in self.kinds]
-        params = [t for layer in layers for t in layer.parameters()]
+        # the tensors used below, listed directly (walking ``parameters()`` costs ~0.1 ms per call)
+        params = [t for la in layers for t in (la.q.weight, la.q.bias, la.kv.weight, la.kv.bias, la.proj.weight,
+                                                la.proj.bias, la.norm1.weight, la.norm1.bias, la.geo) if t is not None]
         try:
             key: tuple | None = tuple((t._version, t.data_ptr(), t.dtype, t.device) for t in params)  # type: ignore[union-attr]
         except RuntimeError:  # inference tensors have no version counter: do not cache

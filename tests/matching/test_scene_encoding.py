@@ -41,8 +41,7 @@ def test_match_encoded_equals_match_and_batched_forward(tmp_path: Path) -> None:
     via_enc = matcher.match_encoded_detailed(enc_x, enc_y)
     direct = matcher.match_detailed(p.x, p.graph_x, p.y, p.graph_y)
     assert via_enc.status == direct.status == "ok"
-    # match_detailed encodes both scans in one call (float rounding of larger products may differ)
-    assert np.allclose(via_enc.assignment, direct.assignment, rtol=1e-5, atol=1e-7)
+    assert np.array_equal(via_enc.assignment, direct.assignment)
     assert np.array_equal(via_enc.matches.pairs, direct.matches.pairs) and len(direct.matches) >= 3
     assert np.array_equal(matcher.match_encoded(enc_x, enc_y).pairs, direct.matches.pairs)
     # the training path (both scenes stacked and padded in one batch) gives the same assignment
@@ -65,7 +64,7 @@ def test_one_encoding_matches_many_and_sizes_may_differ(tmp_path: Path) -> None:
         r1 = matcher.match_encoded_detailed(enc_ax, enc)
         r2 = matcher.match_detailed(a.x, a.graph_x, inst, graph)
         assert r1.assignment.shape == (len(a.x) + 1, len(inst) + 1)
-        assert np.allclose(r1.assignment, r2.assignment, rtol=1e-5, atol=1e-7)
+        assert np.array_equal(r1.assignment, r2.assignment)
         rt = matcher.match_encoded_detailed(enc, enc_ax)  # reverse order: the transposed problem
         assert rt.assignment.shape == (len(inst) + 1, len(a.x) + 1)
     # X against itself: every instance finds itself
@@ -97,27 +96,3 @@ def test_bad_scenes_encode_to_a_status_and_foreign_encodings_are_refused(tmp_pat
     matcher.load_weights()
     with pytest.raises(ModelError, match="re-encode"):
         matcher.match_encoded(enc_x, enc_y)
-
-
-def test_encoding_scans_together_equals_one_by_one(tmp_path: Path) -> None:
-    matcher = _matcher(tmp_path, seed=6)
-    a, b = pairs(14, (30, 45))
-    small = pairs(15, (6,))[0].x  # k = 5 neighbours: cannot join the union of k = 10 graphs
-    two = replace(
-        a.x, centroids_m=a.x.centroids_m[:2], class_ids=a.x.class_ids[:2], point_counts=a.x.point_counts[:2],
-        extents_m=a.x.extents_m[:2], fps_points_m=a.x.fps_points_m[:2], gt_instance_ids=a.x.gt_instance_ids[:2],
-    )
-    scans = [(a.x, a.graph_x), (two, knn_graph(two.centroids_m, 10)), (b.y, b.graph_y), (small, knn_graph(small.centroids_m, 10))]
-    together = matcher.encode_scenes(scans[:3])
-    assert [e.status for e in together] == ["ok", "too_few_instances", "ok"]
-    alone = [matcher.encode_scene(i, g) for i, g in scans[:3]]
-    for t, s in zip(together, alone):
-        assert t.num_instances == s.num_instances and set(t.features) == set(s.features)
-        for key in s.features:
-            assert torch.allclose(t.features[key], s.features[key], rtol=1e-5, atol=1e-6), key
-    r_t = matcher.match_encoded_detailed(together[0], together[2])
-    r_s = matcher.match_encoded_detailed(alone[0], alone[2])
-    assert np.allclose(r_t.assignment, r_s.assignment, rtol=1e-5, atol=1e-7)
-    mixed = matcher.encode_scenes([scans[0], scans[3]])  # different neighbour counts: encoded one by one
-    ref = matcher.encode_scene(*scans[3])
-    assert all(torch.equal(mixed[1].features[k], ref.features[k]) for k in ref.features)
