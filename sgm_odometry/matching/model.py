@@ -9,7 +9,8 @@ Beyond the paper (all switchable in :class:`~sgm_odometry.config.MatchingConfig`
   * EdgeConv aggregates with max (DGCNN) by default; the paper's sum is ``gcn_aggregation: sum``.
   * attention: multi-head, scaled by 1/sqrt(d), residual + LayerNorm (+ optional feed-forward) (the paper's plain
     weighted sum replaces each feature by a mixture of the *other* scene's features, so an instance loses
-    its own identity after cross-attention; ``attention_residual: false`` gives the paper's form).
+    its own identity after cross-attention; ``attention_residual: false`` gives the paper's form); queries, keys
+    and values ``attention_dim`` wide (default 64, half the feature width: the attention's cost scales with it).
   * affinity divided by sqrt(D); W starts as the identity.
   * ``spatial_features: yaw_invariant`` (default) feeds the first EdgeConv layer with edge features that are
     invariant to yaw and horizontal translation instead of raw centroids; ``shape_frame: pca_yaw`` rotates
