@@ -96,6 +96,8 @@ registration:
     min_inlier_ratio: 0.1
     require_same_class: true
     refit_iterations: 3
+    irls_iterations: 5
+    irls_scale_m: 0.3
     seed: 0
   fine:
     voxel_sizes_m:
@@ -203,6 +205,8 @@ loop_closure:
         min_inlier_ratio: 0.05
         require_same_class: true
         refit_iterations: 3
+        irls_iterations: 5
+        irls_scale_m: 0.3
         seed: 0
       fine:
         voxel_sizes_m:

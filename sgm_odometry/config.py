@@ -115,6 +115,11 @@ class CoarseRegistrationConfig(_Strict):
     min_inlier_ratio: float = Field(0.1, ge=0.0, le=1.0, description="inliers / matches below this is a reported failure")
     require_same_class: bool = Field(True, description="drop matches whose two instances have different classes")
     refit_iterations: int = Field(3, ge=0, le=20, description="score-weighted refits on the inlier set")
+    irls_iterations: int = Field(
+        5, ge=0, le=50, description="after the refits: iteratively reweighted least squares on the inliers, each weight "
+        "times the Cauchy weight 1 / (1 + (r / irls_scale_m)^2) of its residual r (0: off)"
+    )
+    irls_scale_m: float = Field(0.3, gt=0.0, description="Cauchy scale of the IRLS step [m]")
     seed: int = Field(0, description="RANSAC random seed")
 
 

@@ -264,6 +264,13 @@ def ransac_kabsch(
         if converged:
             break
 
+    if cfg.irls_iterations and inl.size >= 3 and off_axis_spread_m(src[inl]) >= cfg.min_spread_m:
+        # robust refinement on the fixed inlier set: an inlier that is a wrong match (residual near the
+        # threshold) pulls a least-squares fit; Cauchy weights shrink its say (Huber / Cauchy IRLS)
+        for _ in range(cfg.irls_iterations):
+            r = _residuals(T, src[inl], dst[inl])
+            T = _refit(src[inl], dst[inl], w[inl] / (1.0 + (r / cfg.irls_scale_m) ** 2))
+
     n_in = int(inl.size)
     ratio = n_in / n
     rmse = float(np.sqrt(np.mean(_residuals(T, src[inl], dst[inl]) ** 2))) if n_in else float("inf")

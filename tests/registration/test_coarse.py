@@ -55,6 +55,22 @@ def test_recovers_transform_with_40pct_outliers(seed):
     assert res.reason is None
 
 
+def test_irls_shrinks_the_pull_of_wrong_matches_inside_the_inlier_threshold():
+    rng = np.random.default_rng(9)
+    n = 12  # few matches, as between instance sets; two of them wrong by 0.7-0.9 m (inside the 1 m threshold)
+    src = np.column_stack([rng.uniform(-30, 30, n), rng.uniform(-30, 30, n), rng.uniform(-1, 3, n)])
+    T = se3(yaw_deg=35.0, t=[4.0, -2.0, 0.3])
+    dst = src @ T[:3, :3].T + T[:3, 3] + rng.normal(0, 0.03, (n, 3))
+    dst[[2, 7]] += np.array([[0.9, 0.0, 0.0], [0.0, -0.7, 0.0]])
+    errs = {}
+    for it in (0, 5):
+        res = ransac_kabsch(src, dst, None, CoarseRegistrationConfig(irls_iterations=it, irls_scale_m=0.3))
+        assert res.success and res.n_inliers == n  # the wrong matches stay inliers either way
+        E = se3_inverse(T) @ res.T_target_source
+        errs[it] = (np.linalg.norm(E[:3, 3]), np.degrees(rotation_angle_rad(E[:3, :3])))
+    assert errs[5][0] < 0.5 * errs[0][0] and errs[5][1] < errs[0][1]
+
+
 def test_is_deterministic_for_a_seed():
     src, dst, _, _ = _noisy_matches(7, n=80)
     a = ransac_kabsch(src, dst, None, CoarseRegistrationConfig(seed=3, ransac_hypotheses=200))
