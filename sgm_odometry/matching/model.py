@@ -606,10 +606,7 @@ class DeepSGM(nn.Module):
     def encode_scenes(self, batch: InstanceBatch) -> dict[str, Tensor]:
         """Per-kind features after self-attention, {kind: (B, L, d)}: everything that depends on one scene
         alone (encoders + self-attention), so a scene can be encoded once and matched against many."""
-        return self._self_attend(self.encode(batch), batch)
-
-    def _self_attend(self, enc: dict[str, Tensor], batch: InstanceBatch) -> dict[str, Tensor]:
-        """Self-attention of every kind of :meth:`encode`'s output ``enc`` for ``batch``."""
+        enc = self.encode(batch)
         mask = batch.mask
         kinds = [k for k in self.kinds if k in self.self_attention]
         if not kinds:
@@ -663,10 +660,7 @@ class DeepSGM(nn.Module):
         """Inference cache of B scenes: per kind ``kind`` the features after self-attention (B, L, d) and, with
         cross-attention, their cross-attention query ``kind:q`` and key / value ``kind:k``, ``kind:v``
         (B, h, L, dh): everything of the network that depends on one scene alone."""
-        return self._cross_cache(self.encode_scenes(batch), batch)
-
-    def _cross_cache(self, enc: dict[str, Tensor], batch: InstanceBatch) -> dict[str, Tensor]:
-        """:meth:`scene_cache` from the features after self-attention."""
+        enc = self.encode_scenes(batch)
         if self._stackable(self.cross_attention) and bool(batch.mask.all()):
             return self._stacked_cross_cache(enc)
         for kind in self.kinds:

@@ -18,7 +18,8 @@ it is meant for ``sgm-odometry train matcher --init-weights``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -130,6 +131,22 @@ def narrow_heads(state: dict[str, Tensor], prefix: str, heads: int, dh_dst: int,
     return {k: v.to(dt) for k, v in out.items()}
 
 
+@contextmanager
+def _frozen_statistics(model: DeepSGM) -> Iterator[None]:
+    """Training-mode modules (eval mode folds layers and skips the module calls that hooks see) with batch norm
+    on its running statistics and no autograd; the model's mode is restored afterwards."""
+    was_training = model.training
+    try:
+        model.train()
+        for mod in model.modules():
+            if isinstance(mod, torch.nn.BatchNorm1d):
+                mod.eval()
+        with torch.no_grad():
+            yield
+    finally:
+        model.train(was_training)
+
+
 def attention_inputs(model: DeepSGM, batches: Sequence[InstanceBatch]) -> dict[str, tuple[Tensor, Tensor]]:
     """Per attention layer (``self_attention.<kind>`` / ``cross_attention.<kind>``) the inputs (X_q, X_kv) its
     query and key/value projections see when each scene of ``batches`` (single unpadded scenes) is matched
@@ -142,19 +159,13 @@ def attention_inputs(model: DeepSGM, batches: Sequence[InstanceBatch]) -> dict[s
             caught[name] = ([], [])
             hooks.append(layer.q.register_forward_pre_hook(lambda _m, a, n=name: caught[n][0].append(a[0].detach().reshape(-1, a[0].shape[-1]))))
             hooks.append(layer.kv.register_forward_pre_hook(lambda _m, a, n=name: caught[n][1].append(a[0].detach().reshape(-1, a[0].shape[-1]))))
-    was_training = model.training
     try:
-        model.train()
-        for mod in model.modules():
-            if isinstance(mod, torch.nn.BatchNorm1d):
-                mod.eval()
-        with torch.no_grad():
+        with _frozen_statistics(model):
             for a, b in zip(batches[:-1], batches[1:]):
                 model(a, b)
     finally:
         for hk in hooks:
             hk.remove()
-        model.train(was_training)
     return {k: (torch.cat(q), torch.cat(kv)) for k, (q, kv) in caught.items() if q and kv}
 
 
@@ -169,19 +180,12 @@ def shape_channel_scores(model: DeepSGM, batches: Sequence[InstanceBatch]) -> Te
     mlp = model.shape_branch.mlp
     captured: list[Tensor] = []
     hook = mlp.register_forward_hook(lambda _m, _i, out: captured.append(out.detach()))
-    was_training = model.training
     try:
-        # training-mode modules (eval mode folds the MLP into one call) with batch norm on running statistics
-        model.train()
-        for mod in model.modules():
-            if isinstance(mod, torch.nn.BatchNorm1d):
-                mod.eval()
-        with torch.no_grad():
+        with _frozen_statistics(model):
             for b in batches:
                 model.shape_branch(b.points_m, b.centroids_m, b.mask)
     finally:
         hook.remove()
-        model.train(was_training)
     acts = torch.cat([c[b.mask] for c, b in zip(captured, batches)])
     return acts.mean(0) * head_norm
 
