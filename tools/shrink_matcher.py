@@ -4,7 +4,7 @@
 
 ``SMALL.yaml`` holds the target ``matching`` architecture; ``--source-config`` the source's (default: the
 built-in defaults). ``--frames``: an instance-cache sequence directory of ``sgm-odometry train`` (``.npz``
-frames) for the shape-channel scores and the attention subspaces (without it, weights alone decide). What is kept and how:
+frames) for the shape / T-Net channel scores and refits and the attention subspaces (without it, weights alone decide). What is kept and how:
 :mod:`sgm_odometry.matching.shrink`. Then ``sgm-odometry train matcher --init-weights INIT.pt --config SMALL.yaml``.
 """
 
@@ -21,7 +21,7 @@ from sgm_odometry.matching.batching import collate_instances
 from sgm_odometry.matching.matcher import class_names_of, read_weights, save_weights
 from sgm_odometry.matching.model import DeepSGM
 from sgm_odometry.matching.pair_dataset import load_frame
-from sgm_odometry.matching.shrink import attention_inputs, shape_channel_scores, shrink_state
+from sgm_odometry.matching.shrink import attention_inputs, point_mlp_activations, shrink_state
 from sgm_odometry.semantics.graph import build_graph
 
 
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--weights", type=Path, required=True, help="trained source weights (.pt)")
     p.add_argument("--config", type=Path, required=True, help="config file with the target matching architecture")
     p.add_argument("--source-config", type=Path, default=None, help="config of the source weights (default: built-in defaults)")
-    p.add_argument("--frames", type=Path, default=None, help="instance-cache sequence directory for the shape-channel scores")
+    p.add_argument("--frames", type=Path, default=None, help="instance-cache sequence directory for the channel scores, refits and attention subspaces")
     p.add_argument("--max-frames", type=int, default=30, help="at most this many (evenly strided) frames of --frames")
     p.add_argument("--out", type=Path, required=True, help="weights file to write")
     args = p.parse_args(argv)
@@ -48,10 +48,10 @@ def main(argv: list[str] | None = None) -> int:
             inst = load_frame(path).instances
             if len(inst) >= 3 and inst.class_names == names:
                 batches.append(collate_instances([inst], [build_graph(inst, cfg_dst.semantics.graph_knn)]))
-    scores = shape_channel_scores(src_model, batches) if src_model.shape_branch is not None else None
+    acts = point_mlp_activations(src_model, batches) if src_model.shape_branch is not None and batches else None
     stats = attention_inputs(src_model, batches) if len(batches) > 1 else None
     try:
-        new, missing = shrink_state(state, cfg_src.matching, cfg_dst.matching, len(names), scores, stats)
+        new, missing = shrink_state(state, cfg_src.matching, cfg_dst.matching, len(names), acts, stats)
     except ValueError as err:
         print(f"shrink_matcher: {err}", file=sys.stderr)
         return 2

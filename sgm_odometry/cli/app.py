@@ -31,6 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
+    parser.add_argument("--no-malloc-tuning", dest="malloc_tuning", action="store_false",
+                        help="keep glibc's default malloc thresholds (by default the CLI fixes them at 32 / 64 MiB, "
+                             "which makes per-scan torch inference ~14 %% faster; see sgm_odometry/malloc_tuning.py)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -55,6 +58,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     level = logging.WARNING - 10 * min(args.verbose, 2)
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
+    if args.malloc_tuning:
+        from sgm_odometry.malloc_tuning import tune_malloc
+
+        tune_malloc()
     mod = importlib.import_module(f"sgm_odometry.cli.{args._module}")
     try:
         return int(mod.run(args) or 0)

@@ -13,7 +13,8 @@ Two figures per size, timed in alternation so that both see the same machine loa
   against the previous scan's cached encoding.
 
 Medians over ``--repeats`` after ``--warmup`` runs, wall time and this thread's CPU time (less affected by
-other processes on a shared machine). Issue 5's target is <= 20 ms per pair at <= 200 instances on one core.
+other processes on a shared machine). The CLI's malloc tuning (:mod:`sgm_odometry.malloc_tuning`) is part of
+what is measured; ``sgm-odometry --no-malloc-tuning bench matcher`` measures glibc's defaults. Issue 5's target is <= 20 ms per pair at <= 200 instances on one core.
 """
 
 from __future__ import annotations
@@ -144,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
         "target_met_pair": bool(at_target[0]["ms_per_pair_median"] <= TARGET_MS) if at_target else None,
         "target_met_cached": bool(at_target[0]["ms_per_frame_cached_median"] <= TARGET_MS) if at_target else None,
         "load_average_1min": os.getloadavg()[0],
+        "malloc_tuning": bool(getattr(args, "malloc_tuning", False)),
         "torch": version("torch"),
     }
     print(f"DeepSGM inference, {args.threads} torch thread(s), K = {cfg.semantics.fps_points} points, "
@@ -156,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
     if at_target:
         for key, label in (("target_met_pair", "pair"), ("target_met_cached", "cached per frame")):
             print(f"target <= {TARGET_MS:.0f} ms at {TARGET_INSTANCES} instances ({label}): {'met' if payload[key] else 'NOT met'}")
-    print(f"load average (1 min): {payload['load_average_1min']:.2f}")
+    print(f"load average (1 min): {payload['load_average_1min']:.2f}; glibc malloc thresholds: "
+          f"{'tuned by the CLI' if payload['malloc_tuning'] else 'defaults (--no-malloc-tuning)'}")
     write_json(args.json, payload)
     return 0

@@ -129,6 +129,17 @@ class LinearBNAct(nn.Module):
         return self._act(y, inplace=True)
 
 
+def max_over_middle(x: Tensor) -> Tensor:
+    """x (N, K, C) -> (N, C), the maximum over K. torch's CPU reduction over a middle axis is fast only when
+    the inner size is a multiple of 32 floats (16 channels: ~20x slower than 32); for other C, runs of f
+    consecutive rows are first reduced as (N, K/f, f C) with f C a multiple of 32, then the f groups."""
+    n, k, c = x.shape
+    f = 32 // math.gcd(c, 32)
+    if f == 1 or k % f:
+        return x.amax(1)
+    return x.reshape(n, k // f, f * c).amax(1).view(n, f, c).amax(1)
+
+
 def gather_neighbors(x: Tensor, neighbors: Tensor, padded: bool = True) -> Tensor:
     """x (B, L, C), neighbors (B, L, k) with -1 padding -> (B, L, k, C) neighbour features (0 for padding).
     ``padded=False`` promises that no index is -1 (skips the masking)."""
@@ -370,14 +381,14 @@ class PointMLP(nn.Module):
             else:
                 w_t = first_t[i : i + step]
                 if len(folded) == 1:  # the first layer is the pooled one
-                    outs.append(torch.bmm(part, w_t).amax(1).add_(folded[0][1]).relu_())
+                    outs.append(max_over_middle(torch.bmm(part, w_t)).add_(folded[0][1]).relu_())
                     continue
                 h = torch.baddbmm(folded[0][1], part, w_t).relu_().view(n * k, -1)
                 rest = folded[1:]
             for w, b in rest[:-1]:
                 h = torch.addmm(b, h, w.t()).relu_()
             w, b = rest[-1]
-            outs.append(torch.mm(h, w.t()).view(n, k, -1).amax(1).add_(b).relu_())
+            outs.append(max_over_middle(torch.mm(h, w.t()).view(n, k, -1)).add_(b).relu_())
         return torch.cat(outs, 0)
 
 

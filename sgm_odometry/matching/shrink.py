@@ -1,14 +1,15 @@
 """Shrink trained DeepSGM weights to a narrower architecture (the start point of a fine-tune).
 
-Parameters whose name and shape agree are copied. Three reductions, each the usual way to shrink a trained
+Parameters whose name and shape agree are copied. The reductions, each the usual way to shrink a trained
 network before fine-tuning it:
 
 * fewer attention heads of the same per-head width: every attention layer keeps the heads with the largest
   value path ||W_o,h W_v,h||_F; a dropped head's value bias is a constant after the softmax (the weights of a
   query sum to 1), so W_o,h b_v,h moves into the output bias; or the same heads, each narrower
   (:func:`narrow_heads`: queries / keys projected onto their dominant subspace, the value path truncated by SVD);
-* a narrower last shape-MLP layer: the channels with the largest score are kept (:func:`shape_channel_scores`:
-  mean pooled activation over real instances times the norm of the channel's column in the head);
+* narrower layers of the shape MLP and the T-Net (:func:`narrow_point_mlp`): each keeps the channels with the
+  largest rms activation on real scenes times the norm of the channel's column in its consumer (the next layer,
+  or the head), and the consumer is refitted by least squares on those activations;
 * fewer RBFs in the self-attention's distance term: the per-head maps are refitted by least squares so that
   the term agrees with the source's over distances 0 .. 1.3 x ``distance_embedding_max_m``.
 
@@ -169,34 +170,113 @@ def attention_inputs(model: DeepSGM, batches: Sequence[InstanceBatch]) -> dict[s
     return {k: (torch.cat(q), torch.cat(kv)) for k, (q, kv) in caught.items() if q and kv}
 
 
-def shape_channel_scores(model: DeepSGM, batches: Sequence[InstanceBatch]) -> Tensor:
-    """Score (C,) of each output channel of the last shape-MLP layer: its mean max-pooled activation over the
-    real instances of ``batches`` times the norm of its column in the shape head (weights alone without batches)."""
+def point_mlp_activations(model: DeepSGM, batches: Sequence[InstanceBatch], max_points: int = 200_000,
+                          seed: int = 0) -> dict[str, Tensor]:
+    """Activations of the shape branch's point MLPs on the real instances of ``batches``: per layer
+    (``shape_branch.mlp.layers.<i>`` / ``shape_branch.tnet.layers.<i>``) its output after the activation,
+    (n, C) for at most ``max_points`` points drawn at random (seeded), and for the last layer of each MLP also its
+    max-pooled output per instance under ``<prefix>:pooled`` (instances, C). Training-mode modules, batch norm
+    on its running statistics."""
     if model.shape_branch is None:
         raise ValueError("the model has no shape branch")
-    head_norm = model.shape_branch.head.weight.detach().norm(dim=0)
-    if not batches:
-        return head_norm
-    mlp = model.shape_branch.mlp
-    captured: list[Tensor] = []
-    hook = mlp.register_forward_hook(lambda _m, _i, out: captured.append(out.detach()))
+    mlps = {"shape_branch.mlp": model.shape_branch.mlp}
+    if model.shape_branch.tnet is not None:
+        mlps["shape_branch.tnet"] = model.shape_branch.tnet
+    caught: dict[str, list[Tensor]] = {}
+    hooks = []
+    for prefix, mlp in mlps.items():
+        for i, layer in enumerate(mlp.layers):
+            name = f"{prefix}.layers.{i}"
+            caught[name] = []
+            hooks.append(layer.register_forward_hook(lambda _m, _a, out, n=name: caught[n].append(out.detach())))
     try:
         with _frozen_statistics(model):
             for b in batches:
                 model.shape_branch(b.points_m, b.centroids_m, b.mask)
     finally:
-        hook.remove()
-    acts = torch.cat([c[b.mask] for c, b in zip(captured, batches)])
-    return acts.mean(0) * head_norm
+        for hk in hooks:
+            hk.remove()
+    gen = torch.Generator().manual_seed(seed)
+    out: dict[str, Tensor] = {}
+    for prefix, mlp in mlps.items():
+        for i in range(len(mlp.layers)):
+            name = f"{prefix}.layers.{i}"
+            if not caught[name]:
+                continue
+            real = [a[b.mask] for a, b in zip(caught[name], batches)]  # (instances, K, C) each
+            pts = torch.cat([r.reshape(-1, r.shape[-1]) for r in real])
+            if pts.shape[0] > max_points:
+                pts = pts[torch.randperm(pts.shape[0], generator=gen)[:max_points]]
+            out[name] = pts
+            if i == len(mlp.layers) - 1:
+                out[f"{prefix}:pooled"] = torch.cat([r.amax(1) for r in real])
+    return out
+
+
+def _refit_columns(w: Tensor, b: Tensor | None, keep: Tensor, x: Tensor | None) -> tuple[Tensor, Tensor]:
+    """A consumer z = W x (+ b) of channels x (W (C_out, C_in)) that keeps only the input channels ``keep``:
+    (W' (C_out, |keep|), c (C_out,)) with z ~ W' x_keep + c by least squares over activations x (n, C_in), or
+    the plain columns (c = b or 0) without activations."""
+    bias = b if b is not None else torch.zeros(w.shape[0], dtype=w.dtype)
+    if x is None or x.shape[0] <= keep.numel() + 1:
+        return w[:, keep], bias
+    xd = x.double()
+    z = xd @ w.double().t() + bias.double()
+    design = torch.cat([xd[:, keep], torch.ones(xd.shape[0], 1, dtype=torch.float64)], 1)
+    sol = torch.linalg.lstsq(design, z).solution  # (|keep| + 1, C_out)
+    return sol[:-1].t().to(w.dtype).contiguous(), sol[-1].to(w.dtype)
+
+
+def narrow_point_mlp(state: dict[str, Tensor], prefix: str, head: str, src_dims: Sequence[int], dst_dims: Sequence[int],
+                     acts: dict[str, Tensor] | None = None) -> dict[str, Tensor]:
+    """Parameters of the point MLP ``prefix`` (layers Linear + BN + act, widths ``src_dims``) and of the
+    linear ``head`` that reads its max-pooled output, with layer i narrowed to ``dst_dims[i]`` channels.
+
+    Layer i keeps the channels with the largest rms activation (``acts`` from :func:`point_mlp_activations`)
+    times the norm of the channel's column in its consumer (the next layer, or the head), weights alone
+    without activations. The consumer's weights are then refitted by least squares so that its input to the
+    batch norm (the head's output) stays as close as the kept channels allow on those activations; the constant
+    part of the fit moves into the batch norm's running mean (the head's bias)."""
+    if len(dst_dims) != len(src_dims) or any(d > s for d, s in zip(dst_dims, src_dims)):
+        raise ValueError(f"{prefix}: only narrower layers of the same depth are supported ({list(src_dims)} -> {list(dst_dims)})")
+    acts = acts or {}
+    out: dict[str, Tensor] = {}
+    last = len(src_dims) - 1
+
+    def consumer(i: int) -> str:
+        return f"{head}.weight" if i == last else f"{prefix}.layers.{i + 1}.linear.weight"
+
+    keep_prev: Tensor | None = None
+    for i in range(len(src_dims)):
+        pre = f"{prefix}.layers.{i}"
+        w = out.get(f"{pre}.linear.weight", state[f"{pre}.linear.weight"])
+        mean = state[f"{pre}.bn.running_mean"]
+        if keep_prev is not None:  # this layer's input was narrowed: refit its columns
+            w, c = _refit_columns(w, None, keep_prev, acts.get(f"{prefix}.layers.{i - 1}"))
+            mean = mean - c
+        score = state[consumer(i)].norm(dim=0)
+        x = acts.get(f"{prefix}:pooled" if i == last else pre)
+        if x is not None:
+            score = score * x.double().pow(2).mean(0).sqrt().to(score.dtype)
+        keep = torch.sort(torch.argsort(score, descending=True, stable=True)[: dst_dims[i]]).values
+        out[f"{pre}.linear.weight"] = w[keep]
+        out[f"{pre}.bn.running_mean"] = mean[keep]
+        for t in ("weight", "bias", "running_var"):
+            out[f"{pre}.bn.{t}"] = state[f"{pre}.bn.{t}"][keep]
+        keep_prev = keep if dst_dims[i] < src_dims[i] else None
+    if keep_prev is not None:
+        out[f"{head}.weight"], out[f"{head}.bias"] = _refit_columns(state[f"{head}.weight"], state[f"{head}.bias"], keep_prev,
+                                                                    acts.get(f"{prefix}:pooled"))
+    return out
 
 
 def shrink_state(state: dict[str, Tensor], src: MatchingConfig, dst: MatchingConfig, num_classes: int,
-                 shape_scores: Tensor | None = None,
+                 point_acts: dict[str, Tensor] | None = None,
                  attention_stats: dict[str, tuple[Tensor, Tensor]] | None = None) -> tuple[dict[str, Tensor], list[str]]:
     """A state dict of ``DeepSGM(dst, num_classes)`` from the trained ``state`` of ``DeepSGM(src, num_classes)``.
 
     Returns (state, keys left at their random initialisation). Raises ValueError for a reduction other than
-    the three supported ones (module docstring)."""
+    the supported ones (module docstring)."""
     target = DeepSGM(dst, num_classes).state_dict()
     dim = dst.gcn_dims[-1]
     inner_src, inner_dst = src.attention_dim or src.gcn_dims[-1], dst.attention_dim or dim
@@ -221,16 +301,14 @@ def shrink_state(state: dict[str, Tensor], src: MatchingConfig, dst: MatchingCon
         for key in target:
             if key.endswith(".geo"):
                 new[key] = refit_geo(new.get(key, state[key]), dst.distance_embedding_dim, src.distance_embedding_max_m)
-    if list(dst.shape_mlp_dims) != list(src.shape_mlp_dims):
-        if list(dst.shape_mlp_dims[:-1]) != list(src.shape_mlp_dims[:-1]) or dst.shape_mlp_dims[-1] > src.shape_mlp_dims[-1]:
-            raise ValueError("shape_mlp_dims: only a narrower last width is supported")
-        pre = f"shape_branch.mlp.layers.{len(src.shape_mlp_dims) - 1}"
-        scores = shape_scores if shape_scores is not None else state["shape_branch.head.weight"].norm(dim=0)
-        keep = torch.sort(torch.argsort(scores, descending=True, stable=True)[: dst.shape_mlp_dims[-1]]).values
-        new[f"{pre}.linear.weight"] = state[f"{pre}.linear.weight"][keep]
-        for t in ("weight", "bias", "running_mean", "running_var"):
-            new[f"{pre}.bn.{t}"] = state[f"{pre}.bn.{t}"][keep]
-        new["shape_branch.head.weight"] = state["shape_branch.head.weight"][:, keep]
+    for prefix, head, sd, dd in (("shape_branch.mlp", "shape_branch.head", src.shape_mlp_dims, dst.shape_mlp_dims),
+                                 ("shape_branch.tnet", "shape_branch.tnet_head", src.tnet_dims, dst.tnet_dims)):
+        if list(dd) != list(sd) and f"{prefix}.layers.0.linear.weight" in state:
+            name = "shape_mlp_dims" if prefix.endswith("mlp") else "tnet_dims"
+            try:
+                new.update(narrow_point_mlp(state, prefix, head, sd, dd, point_acts))
+            except ValueError as err:
+                raise ValueError(f"{name}: {err}") from None
     missing = []
     for key, value in target.items():
         if key in new:

@@ -34,6 +34,7 @@ def test_bench_matcher_writes_figures_per_size(tmp_path: Path, capsys: pytest.Ca
             assert r[key] > 0
     assert out["threads"] == 1 and out["target_ms"] == 20.0
     assert out["target_met_pair"] is None  # 200 instances were not measured
+    assert out["malloc_tuning"] is False  # parsed without the CLI's top-level options: nothing was tuned
     assert "pair (2 encodes + match)" in capsys.readouterr().out
 
 

@@ -234,3 +234,11 @@ def test_attention_width_is_checked_and_absent_from_older_architectures() -> Non
     assert MatchingConfig(attention_dim=None, attention_residual=False).attention_dim is None
     assert "attention_dim" not in architecture_dict(MatchingConfig(attention_dim=None))
     assert architecture_dict(MatchingConfig(attention_dim=64, attention_heads=2))["attention_dim"] == 64
+
+
+@pytest.mark.parametrize(("k", "c"), [(128, 16), (128, 8), (128, 48), (128, 32), (7, 16), (6, 24), (1, 3)])
+def test_max_over_middle_equals_amax(k: int, c: int) -> None:
+    from sgm_odometry.matching.model import max_over_middle
+
+    x = torch.randn(5, k, c)
+    assert torch.equal(max_over_middle(x), x.amax(1))

@@ -1,4 +1,4 @@
-"""Shrinking trained weights (fewer heads, narrower last shape layer, fewer RBFs) for a fine-tune start."""
+"""Shrinking trained weights (fewer / narrower heads, narrower shape and T-Net layers, fewer RBFs) for a fine-tune start."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import torch
 
 from sgm_odometry.config import MatchingConfig
 from sgm_odometry.matching.model import DeepSGM
-from sgm_odometry.matching.shrink import _rbf, attention_inputs, refit_geo, shape_channel_scores, shrink_state
+from sgm_odometry.matching.shrink import _rbf, attention_inputs, point_mlp_activations, refit_geo, shrink_state
 
 from .helpers import N_CLASSES, batch, pairs
 
@@ -51,7 +51,7 @@ def test_pruning_real_heads_changes_the_function_and_bad_targets_are_refused() -
     with pytest.raises(ValueError, match="heads"):
         shrink_state(src.state_dict(), SRC, SRC.model_copy(update={"attention_heads": 2}), N_CLASSES)  # 16 per head
     with pytest.raises(ValueError, match="shape_mlp_dims"):
-        shrink_state(src.state_dict(), SRC, SRC.model_copy(update={"shape_mlp_dims": [4, 16, 24]}), N_CLASSES)
+        shrink_state(src.state_dict(), SRC, SRC.model_copy(update={"shape_mlp_dims": [8, 16, 32]}), N_CLASSES)  # wider
 
 
 def test_refitted_distance_term_agrees_with_the_source() -> None:
@@ -70,14 +70,55 @@ def test_refitted_distance_term_agrees_with_the_source() -> None:
     assert np.abs(fit - target).mean() < np.abs(target).mean()
 
 
-def test_shape_scores_see_the_pooled_activations() -> None:
+def test_point_mlp_activations_cover_every_layer_and_the_pooled_outputs() -> None:
     torch.manual_seed(4)
     model = DeepSGM(SRC, N_CLASSES)
     bx, by, _ = batch(pairs(5, (9, 12)))
-    scores = shape_channel_scores(model, [bx, by])
-    assert scores.shape == (24,) and torch.isfinite(scores).all() and (scores >= 0).all()
-    weights_only = shape_channel_scores(model, [])
-    assert torch.allclose(weights_only, model.shape_branch.head.weight.norm(dim=0))
+    acts = point_mlp_activations(model, [bx, by], max_points=500)
+    n_inst = int(bx.mask.sum() + by.mask.sum())
+    for prefix, dims in (("shape_branch.mlp", SRC.shape_mlp_dims), ("shape_branch.tnet", SRC.tnet_dims)):
+        for i, c in enumerate(dims):
+            assert acts[f"{prefix}.layers.{i}"].shape == (500, c)
+            assert (acts[f"{prefix}.layers.{i}"] >= 0).all()  # after the ReLU
+        assert acts[f"{prefix}:pooled"].shape == (n_inst, dims[-1])
+
+
+def _shape_output(model: DeepSGM, b) -> torch.Tensor:
+    with torch.inference_mode():
+        return model.eval().shape_branch(b.points_m, b.centroids_m, b.mask)
+
+
+def test_narrowed_point_layers_are_exact_for_redundant_channels_and_refits_beat_plain_selection() -> None:
+    torch.manual_seed(6)
+    src = DeepSGM(SRC, N_CLASSES)
+    state = {k: v.clone() for k, v in src.state_dict().items()}
+    # shape MLP layer 1 (16 wide): channels 8..15 are half of channels 0..7, and the T-Net's last layer (16 wide)
+    # likewise; the consumers read both (the copies more weakly, so they are the ones dropped; a positive bias
+    # keeps every channel alive): a plain selection is wrong, a refit exact
+    for pre, nxt in (("shape_branch.mlp.layers.1", "shape_branch.mlp.layers.2.linear.weight"),
+                     ("shape_branch.tnet.layers.1", "shape_branch.tnet_head.weight")):
+        state[f"{pre}.bn.bias"][:8] = 1.0
+        for t in ("linear.weight", "bn.running_mean", "bn.running_var"):
+            state[f"{pre}.{t}"][8:] = state[f"{pre}.{t}"][:8]
+        for t in ("bn.weight", "bn.bias"):
+            state[f"{pre}.{t}"][8:] = 0.5 * state[f"{pre}.{t}"][:8]
+        state[nxt][:, 8:] = 0.3 * state[nxt][:, :8]
+    src.load_state_dict(state)
+    bx, by, _ = batch(pairs(7, (15, 18)))
+    acts = point_mlp_activations(src, [bx, by])
+    dst_cfg = SRC.model_copy(update={"shape_mlp_dims": [8, 8, 24], "tnet_dims": [8, 8]})
+    errors = {}
+    for name, a in (("refit", acts), ("plain", None)):
+        new, missing = shrink_state(state, SRC, dst_cfg, N_CLASSES, point_acts=a)
+        assert not missing
+        dst = DeepSGM(dst_cfg, N_CLASSES)
+        dst.load_state_dict(new)
+        errors[name] = float((_shape_output(dst, by) - _shape_output(src, by)).abs().max())
+    scale = float(_shape_output(src, by).abs().max())
+    assert errors["refit"] < 1e-4 * scale
+    assert errors["plain"] > 1e-2 * scale
+    with pytest.raises(ValueError, match="tnet_dims"):
+        shrink_state(state, SRC, SRC.model_copy(update={"tnet_dims": [8]}), N_CLASSES)
 
 
 def test_narrowing_heads_is_exact_when_each_head_lives_in_a_smaller_subspace() -> None:
