@@ -61,12 +61,12 @@ matching:
   shape_points: 128
   shape_mlp_dims:
   - 16
-  - 32
+  - 16
   - 32
   tnet: true
   tnet_dims:
   - 16
-  - 32
+  - 16
   attention_heads: 4
   attention_dim: 64
   attention_residual: true

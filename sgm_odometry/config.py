@@ -278,10 +278,10 @@ class MatchingConfig(_Strict):
     shape_scale_m: float = Field(2.0, gt=0.0, description="centred instance points are divided by this")
     shape_points: int = Field(128, ge=1, description="at most this many FPS points per instance enter the shape branch")
     shape_mlp_dims: list[int] = Field(
-        default_factory=lambda: [16, 32, 32], min_length=1, description="PointNet shared-MLP widths (Linear+BN+ReLU) before max pooling"
+        default_factory=lambda: [16, 16, 32], min_length=1, description="PointNet shared-MLP widths (Linear+BN+ReLU) before max pooling"
     )
     tnet: bool = Field(True, description="estimate a 3x3 input transform H per instance (PointNet T-Net)")
-    tnet_dims: list[int] = Field(default_factory=lambda: [16, 32], min_length=1, description="T-Net shared-MLP widths")
+    tnet_dims: list[int] = Field(default_factory=lambda: [16, 16], min_length=1, description="T-Net shared-MLP widths")
     attention_heads: int = Field(4, ge=1, description="heads of the self/cross attention (the paper uses one)")
     attention_dim: int | None = Field(
         64, ge=1, description="width of the attention's queries, keys and values (null: the feature width, the last "

@@ -11,6 +11,7 @@ frames) for the shape / T-Net channel scores and refits and the attention subspa
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
 from pathlib import Path
 
@@ -33,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=Path, default=None, help="instance-cache sequence directory for the channel scores, refits and attention subspaces")
     p.add_argument("--max-frames", type=int, default=30, help="at most this many (evenly strided) frames of --frames")
     p.add_argument("--out", type=Path, required=True, help="weights file to write")
+    p.add_argument("--note", default="pruned / refitted start point of a fine-tune", help="note stored in the file's metadata")
     args = p.parse_args(argv)
 
     cfg_dst = load_config(args.config)
@@ -58,8 +60,10 @@ def main(argv: list[str] | None = None) -> int:
     model = DeepSGM(cfg_dst.matching, len(names))
     model.load_state_dict(new)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    save_weights(model, args.out, names, extra={"shrunk_from": str(args.weights), "source_architecture_hash": meta.get("architecture_hash"),
-                                                "note": "pruned / refitted start point of a fine-tune"})
+    frames = None if args.frames is None else {"dir": str(args.frames), "frames_used": len(batches)}
+    save_weights(model, args.out, names, extra={"shrunk_from": str(args.weights), "source_sha256": hashlib.sha256(args.weights.read_bytes()).hexdigest()[:16],
+                                                "source_architecture_hash": meta.get("architecture_hash"),
+                                                "shrink_frames": frames, "note": args.note})
     count = sum(t.numel() for k, t in new.items() if not k.endswith("num_batches_tracked"))
     print(f"wrote {args.out}: {count} parameters, {len(missing)} tensors without a source{' ' + str(missing[:4]) if missing else ''}")
     return 0
