@@ -13,8 +13,9 @@ network before fine-tuning it:
 * fewer RBFs in the self-attention's distance term: the per-head maps are refitted by least squares so that
   the term agrees with the source's over distances 0 .. 1.3 x ``distance_embedding_max_m``.
 
-Zero-shot the result is worse than the source (e.g. simulated 07 IP 95.7 -> 69.1 % for v5 -> v6's start);
-it is meant for ``sgm-odometry train matcher --init-weights``.
+Zero-shot the result is usually worse than the source (simulated 07 IP 95.7 -> 78.6 % for v5 -> v6's start) and
+meant for ``sgm-odometry train matcher --init-weights``; a small cut can stand on its own (v6 -> v7, narrower
+shape and T-Net layers: IP 94.9 -> 95.2 %, IR 76.9 -> 73.9 %, shipped without a fine-tune).
 """
 
 from __future__ import annotations
