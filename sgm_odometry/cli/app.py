@@ -33,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output (-vv: debug)")
     parser.add_argument("--no-malloc-tuning", dest="malloc_tuning", action="store_false",
                         help="keep glibc's default malloc thresholds (by default the CLI fixes them at 32 / 64 MiB, "
-                             "which makes per-scan torch inference ~14 %% faster; see sgm_odometry/malloc_tuning.py)")
+                             "which makes per-scan torch inference ~15 %% faster; see sgm_odometry/malloc_tuning.py)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
