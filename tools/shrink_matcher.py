@@ -42,7 +42,12 @@ def main(argv: list[str] | None = None) -> int:
     names = class_names_of(cfg_dst)
     meta, state = read_weights(args.weights)
     src_model = DeepSGM(cfg_src.matching, len(names))
-    src_model.load_state_dict(state)
+    try:
+        src_model.load_state_dict(state)
+    except RuntimeError:
+        print(f"shrink_matcher: {args.weights} does not fit the source architecture; pass its config as --source-config "
+              "(e.g. the matching keys of its model-card section)", file=sys.stderr)
+        return 2
     batches = []
     if args.frames is not None:
         files = sorted(args.frames.glob("*.npz"))

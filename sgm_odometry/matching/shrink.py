@@ -250,7 +250,7 @@ def narrow_point_mlp(state: dict[str, Tensor], prefix: str, head: str, src_dims:
     keep_prev: Tensor | None = None
     for i in range(len(src_dims)):
         pre = f"{prefix}.layers.{i}"
-        w = out.get(f"{pre}.linear.weight", state[f"{pre}.linear.weight"])
+        w = state[f"{pre}.linear.weight"]
         mean = state[f"{pre}.bn.running_mean"]
         if keep_prev is not None:  # this layer's input was narrowed: refit its columns
             w, c = _refit_columns(w, None, keep_prev, acts.get(f"{prefix}.layers.{i - 1}"))
