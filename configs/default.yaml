@@ -246,11 +246,13 @@ simulation:
   label_max_range_m: 50.0
   stuff_instance_ids: true
   moving_objects: true
-  range_noise_sigma_m: 0.02
+  range_noise_sigma_m: 0.007
+  ring_range_bias_sigma_m: 0.035
   dropout_prob: 0.005
   detection_range_m: 62.0
   foliage_depth_m: 0.08
   grass_depth_m: 0.01
+  mesh_depth_m: 0.03
   dark_returns: true
   intensity_floor_power: 0.2
   ray_threads: 0
@@ -319,6 +321,7 @@ segmentation:
     - '03'
     - '04'
     - '05'
+    train_world_seeds: null
     val_sequences:
     - '06'
     - '07'
@@ -336,6 +339,7 @@ segmentation:
     - 0
     - 1
     - 2
+    row_curvature: false
     stem_stride_w: 2
     epochs: 40
     steps_per_epoch: 150
@@ -348,6 +352,7 @@ segmentation:
     intensity_scale: 0.0
     intensity_noise: 0.0
     range_noise_m: 0.0
+    ring_bias_m: 0.0
     ring_dropout: 0.0
     height_jitter_m: 0.0
     pitch_jitter_deg: 0.0

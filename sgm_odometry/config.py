@@ -483,7 +483,13 @@ class SimulationConfig(_Strict):
         True, description="instance ids for buildings, fences, vegetation, trunks, poles, signs too (SemanticKITTI: things only)"
     )
     moving_objects: bool = Field(True, description="moving vehicles and pedestrians (ids 252-259)")
-    range_noise_sigma_m: float = Field(0.02, ge=0.0, le=1.0, description="Gaussian range noise")
+    range_noise_sigma_m: float = Field(
+        0.007, ge=0.0, le=1.0, description="Gaussian range noise, independent per return (real KITTI rings: ~7 mm)"
+    )
+    ring_range_bias_sigma_m: float = Field(
+        0.035, ge=0.0, le=1.0, description="each laser ring's own range offset, Gaussian with this sigma, fixed per world "
+        "seed (real HDL-64E scans are smooth along a ring and step between rings)"
+    )
     dropout_prob: float = Field(0.005, ge=0.0, lt=1.0, description="random loss of returns")
     detection_range_m: float = Field(62.0, gt=0.0, description="range of 50 % detection for reflectivity 0.3 head-on")
     foliage_depth_m: float = Field(
@@ -493,6 +499,10 @@ class SimulationConfig(_Strict):
     grass_depth_m: float = Field(
         0.01, ge=0.0, le=0.2, description="terrain (grass) returns come from an exponential depth of this mean below "
         "the top of the grass, normal to the ground (0: off)"
+    )
+    mesh_depth_m: float = Field(
+        0.03, ge=0.0, le=1.0, description="returns from see-through (mesh) fences come from an exponential depth of this "
+        "mean behind the face (0: off)"
     )
     dark_returns: bool = Field(
         True, description="some returns read intensity 0, with a per-material probability measured on real scans "
@@ -581,6 +591,10 @@ class SegmentationTrainingConfig(_Strict):
 
     seed: int = Field(0, description="seed of the simulated worlds (seed*1000+XX), crops, augmentation and initialisation")
     train_sequences: list[str] = Field(default_factory=lambda: ["00", "01", "02", "03", "04", "05"], min_length=1)
+    train_world_seeds: list[int] | None = Field(
+        None, min_length=1, description="simulated training worlds: each seed S adds the worlds S*1000+XX of every training "
+        "sequence (null: [seed]; validation always uses seed; only with simulated data)"
+    )
     val_sequences: list[str] = Field(default_factory=lambda: ["06", "07"], min_length=1)
     frame_stride: int = Field(10, ge=1, description="cache every n-th training frame")
     val_frame_stride: int = Field(20, ge=1, description="cache every n-th validation frame (offset by half of it)")
@@ -589,6 +603,10 @@ class SegmentationTrainingConfig(_Strict):
     image_width: int = Field(1024, ge=64, le=4096, description="range image columns W (rows: 64); multiple of 8 x stem_stride_w")
     widths: list[int] = Field(default_factory=lambda: [16, 32, 64, 96], min_length=2, description="stem + encoder stage widths")
     blocks: list[int] = Field(default_factory=lambda: [0, 1, 2], min_length=1, description="residual blocks per encoder stage")
+    row_curvature: bool = Field(
+        False, description="a 7th input channel: the range's curvature along each row (centimetre relief: hedges vs "
+        "walls and fences)"
+    )
     stem_stride_w: int = Field(2, ge=1, le=4, description="the stem conv strides the width by this (the head upsamples back)")
     epochs: int = Field(40, ge=1, description="epochs (the time budget usually ends training first)")
     steps_per_epoch: int = Field(150, ge=1, description="optimiser steps per epoch")
@@ -603,6 +621,10 @@ class SegmentationTrainingConfig(_Strict):
     )
     intensity_noise: float = Field(0.0, ge=0.0, le=0.5, description="per-pixel intensity noise, sigma uniform in [0, this]")
     range_noise_m: float = Field(0.0, ge=0.0, le=1.0, description="points move along their ray by noise of sigma uniform in [0, this] [m]")
+    ring_bias_m: float = Field(
+        0.0, ge=0.0, le=1.0, description="each row (laser ring) moves along its rays by one Gaussian offset, sigma uniform in "
+        "[0, this] [m]"
+    )
     ring_dropout: float = Field(0.0, ge=0.0, lt=1.0, description="a fraction uniform in [0, this] of the rows (laser rings) is blanked")
     height_jitter_m: float = Field(0.0, ge=0.0, le=1.0, description="z of a crop shifts by an offset uniform in [-this, this] [m]")
     pitch_jitter_deg: float = Field(0.0, ge=0.0, le=10.0, description="x, y, z rotate about y by an angle uniform in [-this, this]")

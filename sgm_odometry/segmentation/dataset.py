@@ -11,7 +11,8 @@ and negates y, and point dropout blanks random pixels (the points behind them ar
 re-projection). Crops are random column windows of the rolled image.
 
 Sim-to-real augmentations (all off by default): ``range_noise_m`` moves each point along its ray by Gaussian
-noise (sigma uniform in [0, max] per crop), ``ring_dropout`` blanks a fraction uniform in [0, max] of the
+noise (sigma uniform in [0, max] per crop), ``ring_bias_m`` adds one such offset per row (each laser ring's own
+range bias, sigma uniform in [0, max]), ``ring_dropout`` blanks a fraction uniform in [0, max] of the
 rows (whole laser rings, as dead or weak beams do), ``height_jitter_m`` shifts z by a uniform offset (sensor
 height), ``pitch_jitter_deg`` / ``roll_jitter_deg`` rotate x, y, z about the y / x axis by a uniform angle
 (mounting tilt); the geometric jitters change the coordinate channels only, not which pixel a point sits in
@@ -152,6 +153,7 @@ class AugmentSettings:
     intensity_scale: float = 0.0
     intensity_noise: float = 0.0
     range_noise_m: float = 0.0
+    ring_bias_m: float = 0.0
     ring_dropout: float = 0.0
     height_jitter_m: float = 0.0
     pitch_jitter_deg: float = 0.0
@@ -172,10 +174,14 @@ def _geometric_jitter(img: NDArray[np.float32], rng: np.random.Generator, aug: A
         xyz[:] = np.einsum("ij,jhw->ihw", rot, xyz)
     if aug.height_jitter_m > 0:
         xyz[2] += np.float32(rng.uniform(-aug.height_jitter_m, aug.height_jitter_m))
-    if aug.range_noise_m > 0:
-        sigma = rng.uniform(0.0, aug.range_noise_m)
+    if aug.range_noise_m > 0 or aug.ring_bias_m > 0:
         r0 = np.maximum(img[0], np.float32(1e-3))
-        r1 = np.maximum(r0 + rng.normal(0.0, sigma, r0.shape).astype(np.float32), np.float32(0.05))
+        dr = np.zeros(r0.shape, dtype=np.float32)
+        if aug.range_noise_m > 0:
+            dr += rng.normal(0.0, rng.uniform(0.0, aug.range_noise_m), r0.shape).astype(np.float32)
+        if aug.ring_bias_m > 0:  # one offset per row (laser ring)
+            dr += rng.normal(0.0, rng.uniform(0.0, aug.ring_bias_m), (r0.shape[0], 1)).astype(np.float32)
+        r1 = np.maximum(r0 + dr, np.float32(0.05))
         xyz *= r1 / r0
     img[0] = np.sqrt((xyz * xyz).sum(axis=0))
     img[:, ~valid] = 0.0
@@ -220,7 +226,7 @@ def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.ran
         valid = img[0] > 0
         if valid.any():
             img[4][valid] = np.median(img[4][valid])
-    if (aug.range_noise_m > 0 or aug.height_jitter_m > 0 or aug.pitch_jitter_deg > 0
+    if (aug.range_noise_m > 0 or aug.ring_bias_m > 0 or aug.height_jitter_m > 0 or aug.pitch_jitter_deg > 0
             or aug.roll_jitter_deg > 0):
         _geometric_jitter(img, rng, aug)
     if aug.ring_dropout > 0:

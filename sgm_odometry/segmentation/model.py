@@ -21,7 +21,8 @@ class SegNetSpec:
     """Architecture of :class:`RangeSegNet` (stored with the weights; must match them).
 
     Attributes:
-        in_channels: input channels (5 projected channels + 1 validity mask).
+        in_channels: input channels: 6 = 5 projected channels + validity mask; 7 adds the row curvature of the
+            range (:func:`~sgm_odometry.segmentation.segmenter.row_curvature`).
         n_classes: output classes (20 = SemanticKITTI train classes incl. unlabelled).
         widths: channel width of the stem and each encoder stage (len = 1 + number of downsamplings).
         blocks: residual blocks per encoder stage after its downsampling.
@@ -118,16 +119,17 @@ class RangeSegNet(nn.Module):
 def grow_from(source: RangeSegNet, spec: SegNetSpec) -> RangeSegNet:
     """A :class:`RangeSegNet` of ``spec`` that starts from ``source``'s weights (fine-tuning into a larger net).
 
-    ``spec`` may add residual blocks at the end of encoder stages and change ``stem_stride_w`` (same parameter
-    shapes); in- and output channels and widths must be equal. Every copied tensor is the source's; each added
-    block starts as the identity (the BatchNorm scale after its second conv is zero, so ``x + b(a(x)) = x``),
-    so with the same stem stride the grown net computes the source's function before any step.
+    ``spec`` may add residual blocks at the end of encoder stages, change ``stem_stride_w`` (same parameter
+    shapes) and add input channels (the stem's weights for them start at zero); output channels and widths must
+    be equal. Every copied tensor is the source's; each added block starts as the identity (the BatchNorm scale
+    after its second conv is zero, so ``x + b(a(x)) = x``), so with the same stem stride the grown net computes
+    the source's function before any step.
 
     Raises:
         ValueError: ``spec`` cannot start from ``source`` (other widths or channels, or fewer blocks).
     """
     src = source.spec
-    if (spec.in_channels, spec.n_classes, tuple(spec.widths)) != (src.in_channels, src.n_classes, tuple(src.widths)):
+    if spec.in_channels < src.in_channels or (spec.n_classes, tuple(spec.widths)) != (src.n_classes, tuple(src.widths)):
         raise ValueError(f"cannot grow a network of channels {src.in_channels}->{src.n_classes}, widths "
                          f"{list(src.widths)} into channels {spec.in_channels}->{spec.n_classes}, widths {list(spec.widths)}")
     if len(spec.blocks) != len(src.blocks) or any(b < a for a, b in zip(src.blocks, spec.blocks)):
@@ -136,7 +138,12 @@ def grow_from(source: RangeSegNet, spec: SegNetSpec) -> RangeSegNet:
     state = grown.state_dict()
     copied = source.state_dict()
     for key, value in copied.items():
-        state[key] = value.clone()
+        if key == "stem.0.weight" and value.shape[1] < state[key].shape[1]:  # added input channels start at zero
+            w = torch.zeros_like(state[key])
+            w[:, :value.shape[1]] = value
+            state[key] = w
+        else:
+            state[key] = value.clone()
     for i, (a, b) in enumerate(zip(src.blocks, spec.blocks)):
         for j in range(a + 1, b + 1):  # down[i][0] is the stride-2 conv, blocks follow
             state[f"down.{i}.{j}.b.1.weight"].zero_()

@@ -50,15 +50,47 @@ def train_to_raw_lut() -> NDArray[np.uint32]:
     return out
 
 
+#: the row curvature channel: second difference of the range along a row, in units of this many metres
+ROW_CURVATURE_SCALE_M = 0.05
+#: ... clipped to +- this many units (20 cm)
+ROW_CURVATURE_CLIP = 4.0
+
+
+def row_curvature(range_m: NDArray[np.floating], mask: NDArray[np.bool_]) -> NDArray[np.float32]:
+    """(..., H, W) range curvature along each row: ``r[c] - (r[c-1] + r[c+1]) / 2`` [m] over
+    :data:`ROW_CURVATURE_SCALE_M`, clipped to +-:data:`ROW_CURVATURE_CLIP`; 0 where the pixel or a neighbour is
+    empty and in the first and last column.
+
+    The network sees centimetre relief through it (a flat wall or road reads ~0.1, a hedge ~1 with the real
+    sensor's ~7 mm noise along a ring), which the range channel, normalised by ~10 m, hides.
+    """
+    r = np.asarray(range_m, dtype=np.float32)
+    m = np.asarray(mask, dtype=bool)
+    out = np.zeros(r.shape, dtype=np.float32)
+    ok = m[..., 1:-1] & m[..., :-2] & m[..., 2:]
+    d2 = (r[..., 1:-1] - np.float32(0.5) * (r[..., :-2] + r[..., 2:])) * np.float32(1.0 / ROW_CURVATURE_SCALE_M)
+    out[..., 1:-1] = np.where(ok, np.clip(d2, -ROW_CURVATURE_CLIP, ROW_CURVATURE_CLIP), np.float32(0.0))
+    return out
+
+
 def network_input(image: NDArray[np.floating], mask: NDArray[np.bool_], mean: NDArray[np.floating],
-                  std: NDArray[np.floating]) -> NDArray[np.float32]:
-    """(..., 6, H, W) float32 network input from (..., 5, H, W) channels and (..., H, W) validity mask."""
+                  std: NDArray[np.floating], in_channels: int = 6) -> NDArray[np.float32]:
+    """(..., in_channels, H, W) float32 network input from (..., 5, H, W) channels (range [m], x, y, z [m],
+    intensity) and (..., H, W) validity mask: the 5 channels normalised by ``mean`` / ``std`` (0 where empty),
+    the mask, and with ``in_channels`` 7 the :func:`row_curvature` of the range.
+    """
+    if in_channels not in (6, 7):
+        raise ValueError(f"in_channels {in_channels}: 6 (channels + mask) or 7 (+ row curvature)")
     img = np.asarray(image, dtype=np.float32)
-    m = np.asarray(mask, dtype=np.float32)[..., None, :, :]
+    mb = np.asarray(mask, dtype=bool)
+    m = mb.astype(np.float32)[..., None, :, :]
     mean_ = np.asarray(mean, dtype=np.float32).reshape(5, 1, 1)
     std_ = np.asarray(std, dtype=np.float32).reshape(5, 1, 1)
     x = (img - mean_) / std_ * m
-    return np.concatenate([x, m], axis=-3)
+    parts = [x, m]
+    if in_channels == 7:
+        parts.append(row_curvature(img[..., 0, :, :], mb)[..., None, :, :])
+    return np.concatenate(parts, axis=-3)
 
 
 @contextmanager
@@ -181,7 +213,7 @@ class Segmenter:
 
     def pixel_logits(self, rimg: RangeImage) -> NDArray[np.float32]:
         """(n_classes, H, W) logits of a projected scan."""
-        x = torch.from_numpy(network_input(rimg.image, rimg.mask, self.mean, self.std)[None])
+        x = torch.from_numpy(network_input(rimg.image, rimg.mask, self.mean, self.std, self.model.spec.in_channels)[None])
         with _torch_threads(self.threads), torch.inference_mode():
             out = self.model(x.contiguous(memory_format=torch.channels_last))
         return out[0].float().numpy()

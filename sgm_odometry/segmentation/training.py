@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from numpy.typing import NDArray
 
-from sgm_odometry.errors import ModelError
+from sgm_odometry.errors import ConfigError, ModelError
 from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.segmentation.dataset import N_TRAIN_CLASSES, AugmentSettings, CachedSequence, augment, pixel_counts
 from sgm_odometry.segmentation.intensity import MODES, normalise_image_intensity, reference_quantiles, sequence_quantiles
@@ -175,7 +175,7 @@ def miou(iou: NDArray[np.floating], class_ids: Sequence[int], gt_counts: NDArray
 
 def _forward_batch(model: RangeSegNet, imgs: NDArray[np.float32], mean: NDArray[np.float32],
                    std: NDArray[np.float32]) -> torch.Tensor:
-    x = network_input(imgs, imgs[:, 0] > 0, mean, std)
+    x = network_input(imgs, imgs[:, 0] > 0, mean, std, model.spec.in_channels)
     return model(torch.from_numpy(x).contiguous(memory_format=torch.channels_last))
 
 
@@ -296,7 +296,7 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
             try:
                 model = grow_from(model, spec)
             except ValueError as err:
-                raise ModelError(f"{init_weights}: {err} (segmentation.training widths / blocks / stem_stride_w)") from None
+                raise ModelError(f"{init_weights}: {err} (segmentation.training widths / blocks / stem_stride_w / row_curvature)") from None
             log.info("grew %s into %s", meta.get("spec"), spec.to_dict())
         spec = model.spec
         mean, std = np.asarray(meta["channel_mean"], np.float32), np.asarray(meta["channel_std"], np.float32)
@@ -437,14 +437,20 @@ def train_from_config(config: Any, source: Any, out_dir: Path | str, *, resume: 
     vseq = list(val_sequences or tc.val_sequences)
     mf = max_frames if max_frames is not None else tc.max_frames_per_sequence
     t0 = time.perf_counter()
-    train = cache_sequences(source, tseq, root, proj, seed, tc.frame_stride, mf, 0, config.simulation, progress)
+    world_seeds = [seed] if tc.train_world_seeds is None else [int(s) for s in tc.train_world_seeds]
+    if source.kind != "simulate" and world_seeds != [seed]:
+        raise ConfigError("segmentation.training.train_world_seeds applies to simulated data only; remove it for --data")
+    train = [c for ws in world_seeds
+             for c in cache_sequences(source, tseq, root, proj, ws, tc.frame_stride, mf, 0, config.simulation, progress)]
     val = cache_sequences(source, vseq, root, proj, seed, tc.val_frame_stride, mf, tc.val_frame_stride // 2,
                           config.simulation, progress)
     data = {"kind": source.kind, "poses_dir": str(source.poses_dir) if source.poses_dir else None,
             "root": str(source.root) if source.root else None, "train_sequences": tseq, "val_sequences": vseq,
+            "train_world_seeds": world_seeds,
             "train_frames": int(sum(len(s) for s in train)), "val_frames": int(sum(len(s) for s in val)),
             "frame_stride": tc.frame_stride, "val_frame_stride": tc.val_frame_stride, "cache_seconds": time.perf_counter() - t0}
-    spec = SegNetSpec(widths=tuple(tc.widths), blocks=tuple(tc.blocks), stem_stride_w=tc.stem_stride_w)
+    spec = SegNetSpec(in_channels=7 if tc.row_curvature else 6, widths=tuple(tc.widths), blocks=tuple(tc.blocks),
+                      stem_stride_w=tc.stem_stride_w)
     if len(spec.blocks) != len(spec.widths) - 1:
         raise ModelError("segmentation.training.blocks needs len(widths) - 1 entries")
     st = TrainSettings(epochs=epochs or tc.epochs, steps_per_epoch=tc.steps_per_epoch, batch_size=tc.batch_size, lr=tc.lr,
@@ -452,7 +458,7 @@ def train_from_config(config: Any, source: Any, out_dir: Path | str, *, resume: 
                        max_minutes=tc.max_minutes if max_minutes is None else float(max_minutes),
                        augment=AugmentSettings(flip_y_prob=tc.flip_y_prob, max_dropout=tc.max_dropout,
                                                crop_width=tc.crop_width, intensity_scale=tc.intensity_scale,
-                                               intensity_noise=tc.intensity_noise, range_noise_m=tc.range_noise_m,
+                                               intensity_noise=tc.intensity_noise, range_noise_m=tc.range_noise_m, ring_bias_m=tc.ring_bias_m,
                                                ring_dropout=tc.ring_dropout, height_jitter_m=tc.height_jitter_m,
                                                pitch_jitter_deg=tc.pitch_jitter_deg, roll_jitter_deg=tc.roll_jitter_deg,
                                                intensity_dropout=tc.intensity_dropout))

@@ -27,6 +27,8 @@ HDL64E_ELEVATIONS_DEG: tuple[float, ...] = (
 
 
 GLASS_RETURN_PROB = 0.35
+#: see-through fences (wire mesh, railings): the share of rays that return from the fence, the rest pass
+MESH_FENCE_RETURN_PROB = 0.5
 
 
 @dataclass(frozen=True)
@@ -52,7 +54,7 @@ class HDL64E:
     azimuth_step_deg: float = 0.179
     mount_height_m: float = 1.73
     max_range_m: float = 120.0
-    range_noise_sigma_m: float = 0.02
+    range_noise_sigma_m: float = 0.007
     dropout_prob: float = 0.005
     detection_range_m: float = 62.0
     beam_jitter_deg: float = 0.02

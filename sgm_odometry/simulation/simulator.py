@@ -22,6 +22,7 @@ from sgm_odometry.simulation.meshes import GROUND, MeshBatch
 from sgm_odometry.simulation.routes import FRAME_DT_S, Route
 from sgm_odometry.simulation.sensor import (
     GLASS_RETURN_PROB,
+    MESH_FENCE_RETURN_PROB,
     HDL64E,
     detection_mask,
     foliage_depth,
@@ -32,6 +33,7 @@ from sgm_odometry.simulation.sensor import (
 )
 from sgm_odometry.simulation.world import (
     DARK_RETURN_PROB,
+    FENCE,
     GROUND_CLASSES,
     REFLECTIVITY,
     TERRAIN,
@@ -54,11 +56,13 @@ class SimSettings:
     label_max_range_m: float = 50.0
     stuff_instance_ids: bool = True
     moving_objects: bool = True
-    range_noise_sigma_m: float = 0.02
+    range_noise_sigma_m: float = 0.007
+    ring_range_bias_sigma_m: float = 0.035
     dropout_prob: float = 0.005
     detection_range_m: float = 62.0
     foliage_depth_m: float = 0.08
     grass_depth_m: float = 0.01
+    mesh_depth_m: float = 0.03
     dark_returns: bool = True
     intensity_floor_power: float = 0.2
     ray_threads: int = 0
@@ -155,6 +159,14 @@ class LidarSimulator:
 
     def __len__(self) -> int:
         return len(self.route)
+
+    @property
+    def ring_range_bias_m(self) -> NDArray[np.float32]:
+        """(n_rings,) range offset of each laser [m]: fixed for a simulator seed (one sensor per world), Gaussian
+        with sigma ``ring_range_bias_sigma_m`` (zeros when it is 0)."""
+        sigma = np.float32(self.settings.ring_range_bias_sigma_m)
+        rng = np.random.default_rng([self.seed, 11])
+        return (rng.standard_normal(self.sensor.n_rings).astype(np.float32) * sigma).astype(np.float32)
 
     @property
     def world(self) -> World:
@@ -266,10 +278,12 @@ class LidarSimulator:
             sem_v[pos_mov], inst_v[pos_mov], refl_v[pos_mov] = moving.semantic[mp], moving.instance[mp], moving.reflectivity[mp]
         t = t_hit[idx]
         nv = normals[idx]
+        glass_v = refl_v < 0
         t, sem_v, inst_v, refl_v, nv = self._through_glass(scene, rays, idx, t, sem_v, inst_v, refl_v, nv, rng)
+        mesh_v = glass_v & (sem_v == FENCE)  # returns from a mesh fence (not from what lies behind it)
         ok = np.isfinite(t)
         if not np.all(ok):
-            idx, t, sem_v, inst_v, refl_v, nv = (a[ok] for a in (idx, t, sem_v, inst_v, refl_v, nv))
+            idx, t, sem_v, inst_v, refl_v, nv, mesh_v = (a[ok] for a in (idx, t, sem_v, inst_v, refl_v, nv, mesh_v))
         d_loc = dirs[idx]
         dv = dw[idx]
         cos_inc = np.abs(nv[:, 0] * dv[:, 0] + nv[:, 1] * dv[:, 1] + nv[:, 2] * dv[:, 2])
@@ -280,7 +294,11 @@ class LidarSimulator:
             sem_v[g] = gc
             refl_v[g] = _refl_lut()[gc]
         keep = detection_mask(t, refl_v, cos_inc, self.sensor, rng)
-        idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v = (a[keep] for a in (idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v))
+        idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v, mesh_v = (
+            a[keep] for a in (idx, t, d_loc, cos_inc, sem_v, inst_v, refl_v, mesh_v))
+        if self.settings.mesh_depth_m > 0:  # wires, bars and posts at their own depths, not one flat face
+            mesh = np.flatnonzero(mesh_v)
+            t[mesh] += foliage_depth(mesh.size, self.settings.mesh_depth_m, rng)
         if self.settings.foliage_depth_m > 0:  # leaf volumes return from inside, not from a surface
             veg = np.flatnonzero(sem_v == VEGETATION)
             t[veg] += foliage_depth(veg.size, self.settings.foliage_depth_m, rng)
@@ -288,6 +306,8 @@ class LidarSimulator:
             grass = np.flatnonzero(sem_v == TERRAIN)
             t[grass] += foliage_depth(grass.size, self.settings.grass_depth_m, rng) / np.maximum(cos_inc[grass], 0.1)
         r = t + rng.standard_normal(t.shape[0], dtype=np.float32) * np.float32(self.sensor.range_noise_sigma_m)
+        if self.settings.ring_range_bias_sigma_m > 0:  # each laser's own range offset (calibration error)
+            r = r + self.ring_range_bias_m[ring[idx]]
         xyz = d_loc * r[:, None]
         lambert = received_power(t, refl_v, cos_inc, self.sensor, incidence_exponent=1.0, min_cos=0.0)
         inten = intensity_from_reflectivity(refl_v, cos_inc, rng,
@@ -305,7 +325,8 @@ class LidarSimulator:
     def _through_glass(self, scene: "_Scene", rays: NDArray[np.float32], idx: NDArray[np.int64], t: NDArray[np.float32],
                        sem: NDArray[np.uint16], inst: NDArray[np.uint16], refl: NDArray[np.float32],
                        nrm: NDArray[np.float32], rng: np.random.Generator, max_passes: int = 2):  # type: ignore[no-untyped-def]
-        """Car windows (negative reflectivity): GLASS_RETURN_PROB of the hits return from the glass, the other
+        """Car windows and mesh fences (negative reflectivity): GLASS_RETURN_PROB (fences: MESH_FENCE_RETURN_PROB)
+        of the hits return from the glass, the other
         rays pass through (both windows at most ``max_passes`` times) and hit what lies behind in the static
         scene, as real LiDAR rays do. Per-hit arrays (K,) / normals (K,3) for the rays ``idx`` (world rays
         (R,6)); returns them updated, with t = inf where a ray passed through into the open (no return) and
@@ -319,7 +340,8 @@ class LidarSimulator:
         t, sem, inst, refl, nrm = t.copy(), sem.copy(), inst.copy(), refl.copy(), nrm.copy()
         k = np.flatnonzero(glass)
         for p in range(max_passes + 1):
-            through = rng.random(k.size, dtype=np.float32) >= GLASS_RETURN_PROB
+            p_ret = np.where(sem[k] == FENCE, np.float32(MESH_FENCE_RETURN_PROB), np.float32(GLASS_RETURN_PROB))
+            through = rng.random(k.size, dtype=np.float32) >= p_ret
             refl[k[~through]] = -refl[k[~through]]  # these return from the glass
             k = k[through]
             if k.size == 0:

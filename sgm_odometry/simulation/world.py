@@ -493,8 +493,11 @@ class World:
             length = 6 + 10 * u[:, 0]
             h = np.where(low, 0.4 + 0.6 * u[:, 1], 1.0 + 0.9 * u[:, 1])
             thick = np.where(low, 0.12 + 0.2 * u[:, 3], 0.08)
-            return boxes(np.c_[p.xy, z_t], np.c_[length, thick, h], p.yaw, FENCE, self._sid(ids),
-                         REFLECTIVITY[FENCE] * refl_jit)
+            # most tall ones (80 %) are wire mesh or railings: see-through (negative reflectivity, like glass;
+            # real fences read as rough as hedges along a ring, with many returns from behind them)
+            mesh = ~low & (u[:, 4] < 0.8)
+            refl = REFLECTIVITY[FENCE] * refl_jit * np.where(mesh, -1.0, 1.0)
+            return boxes(np.c_[p.xy, z_t], np.c_[length, thick, h], p.yaw, FENCE, self._sid(ids), refl)
         if name == "hedge":
             length, h, w = 4 + 7 * u[:, 0], 1.1 + 1.1 * u[:, 1], 0.8 + 0.6 * u[:, 2]
             return boxes(np.c_[p.xy, z_t], np.c_[length, w, h], p.yaw, VEGETATION, self._sid(ids), REFLECTIVITY[VEGETATION] * refl_jit)
@@ -517,7 +520,9 @@ class World:
             return ellipsoids(centre, np.c_[r, r * (0.7 + 0.5 * u[:, 1]), 0.8 * r], 2 * np.pi * u[:, 2], VEGETATION,
                               self._sid(ids), REFLECTIVITY[VEGETATION] * refl_jit, rng, roughness=0.25)
         if name in ("pole", "utility_pole"):
-            r = (0.08 + 0.08 * u[:, 0]) if name == "pole" else (0.15 + 0.07 * u[:, 0])
+            # street-light and sign poles 7-15 cm across (real SemanticKITTI poles show a ~5 cm chord at 3-25 m:
+            # about half of the 17 cm of session 1-10's poles, which looked like trunks), wooden poles 20-30 cm
+            r = (0.035 + 0.04 * u[:, 0]) if name == "pole" else (0.10 + 0.05 * u[:, 0])
             h = (5.0 + 4.0 * u[:, 1]) if name == "pole" else (7.0 + 3.0 * u[:, 1])
             return cylinders(np.c_[p.xy, z_t - 0.1], r, h, POLE, self._sid(ids), REFLECTIVITY[POLE] * refl_jit)
         if name == "sign":

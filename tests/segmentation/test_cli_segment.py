@@ -67,3 +67,43 @@ def test_train_segmenter_on_kitti_layout_data(tmp_path: Path) -> None:
     assert rep["target"] == "segmenter" and rep["epochs_done"] == 1 and rep["data"]["train_frames"] == 2
     assert (tmp_path / "exported.pt").is_file() and (out / "checkpoint.pt").is_file()
     assert np.isfinite(rep["history"][0]["train_loss"])
+
+
+_TINY_TRAIN = ("segmentation:\n  training:\n    image_width: 64\n    widths: [4, 4, 4]\n    blocks: [0, 1]\n"
+               "    steps_per_epoch: 1\n    batch_size: 1\n    crop_width: 32\n    frame_stride: 1\n"
+               "    val_frame_stride: 1\n")
+
+
+def test_train_segmenter_on_several_simulated_worlds(tmp_path: Path) -> None:
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    real_poses = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real" / "mdgat_kitti" / "KITTI" / "poses"
+    src = (real_poses / "07.txt").read_text().splitlines()[:5] if (real_poses / "07.txt").is_file() else \
+        [" ".join(f"{v:.6f}" for v in np.eye(4)[:3].ravel() + np.r_[0, 0, 0, 0.8 * i, 0, 0, 0, 0, 0, 0, 0, 0]) for i in range(5)]
+    (poses / "07.txt").write_text("\n".join(src) + "\n")
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(_TINY_TRAIN + "    train_world_seeds: [0, 5]\n    row_curvature: true\n")
+    js = tmp_path / "train.json"
+    assert main(["train", "segmenter", "--simulate", "--poses-dir", str(poses), "--train-sequences", "07",
+                 "--val-sequences", "07", "--max-frames", "1", "--out", str(tmp_path / "run"), "--epochs", "1",
+                 "--cache", str(tmp_path / "cache"), "--config", str(cfg), "--json", str(js)]) == 0
+    data = json.loads(js.read_text())["data"]
+    assert data["train_world_seeds"] == [0, 5] and data["train_frames"] == 2 and data["val_frames"] == 1
+    seeds = sorted(json.loads(m.read_text())["source"]["seed"] for m in (tmp_path / "cache").glob("*/meta.json"))
+    assert seeds == [7, 5007]  # world 0 (training and validation: the same frame here, one cache) and world 5
+    # the 7-channel net (row curvature) loads and segments
+    from sgm_odometry.segmentation.segmenter import make_segmenter
+
+    seg = make_segmenter(weights_path=tmp_path / "run" / "segmenter.pt")
+    assert seg.model.spec.in_channels == 7
+    pts = read_bin(KITTI_MINI / "sequences" / "07" / "velodyne" / "000000.bin")
+    assert seg.predict(pts).shape == (pts.shape[0],)
+
+
+def test_train_world_seeds_with_kitti_data_is_a_one_line_error(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(_TINY_TRAIN + "    train_world_seeds: [0, 1]\n")
+    rc = main(["train", "segmenter", "--data", str(KITTI_MINI), "--train-sequences", "07", "--val-sequences", "07",
+               "--out", str(tmp_path / "run"), "--epochs", "1", "--cache", str(tmp_path / "cache"), "--config", str(cfg)])
+    err = capsys.readouterr().err
+    assert rc != 0 and "train_world_seeds" in err and "Traceback" not in err

@@ -193,3 +193,18 @@ def test_geometric_augmentations() -> None:
 def test_config_rejects_unknown_modes() -> None:
     with pytest.raises(Exception, match="intensity_normalisation"):
         Config.model_validate({"segmentation": {"intensity_normalisation": "histogram"}})
+
+
+def test_ring_bias_moves_whole_rows_along_their_rays() -> None:
+    img = np.zeros((5, 16, 32), np.float32)
+    img[1], img[2], img[3] = 10.0, np.linspace(-5, 5, 32, dtype=np.float32)[None, :], -1.7
+    img[0] = np.linalg.norm(img[1:4], axis=0)
+    lab = np.ones((16, 32), np.int64)
+    aug = AugmentSettings(random_yaw=False, flip_y_prob=0.0, max_dropout=0.0, crop_width=32, ring_bias_m=0.2)
+    out, _ = augment(img, lab, np.random.default_rng(3), aug)
+    dr = out[0] - img[0]
+    np.testing.assert_allclose(dr, dr[:, :1].repeat(32, axis=1), atol=1e-5)  # one offset per row
+    assert np.std(dr[:, 0]) > 1e-3  # rows differ
+    np.testing.assert_allclose(out[0], np.linalg.norm(out[1:4], axis=0), rtol=1e-5)  # along the rays
+    unit_in, unit_out = img[1:4] / img[0], out[1:4] / out[0]
+    np.testing.assert_allclose(unit_out, unit_in, atol=1e-5)

@@ -11,7 +11,7 @@ from sgm_odometry.datasets.predicted import PredictedLabelsDataset
 from sgm_odometry.errors import ModelError
 from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec
-from sgm_odometry.segmentation.segmenter import load_weights, make_segmenter, network_input, train_to_raw_lut
+from sgm_odometry.segmentation.segmenter import load_weights, make_segmenter, network_input, row_curvature, train_to_raw_lut
 from sgm_odometry.types import Scan
 from tests.segmentation.conftest import TINY_SPEC, ring_scan
 
@@ -39,6 +39,25 @@ def test_network_input_masks_empty_pixels() -> None:
     assert x.shape == (6, 4, 8)
     assert np.allclose(x[:5, 1, 2], 1.0) and x[5, 1, 2] == 1.0
     assert np.count_nonzero(x) == 6
+
+
+def test_row_curvature_reads_relief_along_rows_only() -> None:
+    r = np.full((3, 8), 10.0, np.float32)
+    r[0, 4] += 0.05  # a 5 cm bump in row 0
+    r[1] += np.arange(8, dtype=np.float32) * 0.3  # a plane seen at an angle: linear in the row, no curvature
+    r[2, 3] = 30.0  # a depth jump: clipped
+    mask = np.ones((3, 8), bool)
+    mask[2, 6] = False
+    c = row_curvature(r, mask)
+    np.testing.assert_allclose(c[0], [0, 0, 0, -0.5, 1.0, -0.5, 0, 0], atol=1e-4)
+    np.testing.assert_allclose(c[1], 0.0, atol=1e-4)
+    assert c[2, 3] == 4.0 and c[2, 2] == -4.0 and c[2, 5] == 0 and c[2, 6] == 0 and c[2, 7] == 0  # clipped; empty neighbours
+    x = network_input(np.stack([r, r, r, r, r]), mask, np.zeros(5), np.ones(5), in_channels=7)
+    assert x.shape == (7, 3, 8)
+    np.testing.assert_array_equal(x[6], c)
+    np.testing.assert_array_equal(network_input(np.stack([r] * 5)[None], mask[None], np.zeros(5), np.ones(5), 7)[0], x)
+    with pytest.raises(ValueError):
+        network_input(np.stack([r] * 5), mask, np.zeros(5), np.ones(5), in_channels=8)
 
 
 def test_train_to_raw_lut_inverts_the_learning_map() -> None:
@@ -162,6 +181,10 @@ def test_grown_network_starts_as_the_source_and_then_trains_its_new_blocks() -> 
     loss = deeper(torch.randn(2, 6, 16, 64)).square().mean()
     loss.backward()
     assert float(deeper.down[0][1].b[1].weight.grad.abs().sum()) > 0
+    # an added input channel starts with zero weights: the same function of the old channels
+    wider = grow_from(src, SegNetSpec(in_channels=7, widths=(4, 8, 8), blocks=(0, 1), stem_stride_w=2)).eval()
+    with torch.no_grad():
+        torch.testing.assert_close(wider(torch.cat([x, torch.randn(1, 1, 16, 64)], 1)), src(x))
     for bad in (SegNetSpec(widths=(4, 8, 16), blocks=(0, 1)), SegNetSpec(widths=(4, 8, 8), blocks=(0, 0)),
                 SegNetSpec(in_channels=5, widths=(4, 8, 8), blocks=(0, 1))):
         with pytest.raises(ValueError):

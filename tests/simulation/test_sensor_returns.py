@@ -92,3 +92,26 @@ def test_config_fields_reach_the_simulator() -> None:
     assert (st.foliage_depth_m, st.grass_depth_m, st.dark_returns, st.intensity_floor_power) == (0.2, 0.0, False, 0.0)
     d = SimSettings.from_config(SimulationConfig())
     assert d == SimSettings()  # the defaults agree
+
+
+def test_ring_range_bias_is_one_offset_per_laser_fixed_per_seed() -> None:
+    """Same frame, bias off vs on: each ring's points move along their rays by that ring's own offset."""
+    route = make_route("test", frames=4)
+    off_sim = LidarSimulator(route, seed=3, settings=dataclasses.replace(FAST, ring_range_bias_sigma_m=0.0))
+    on_sim = LidarSimulator(route, seed=3, settings=dataclasses.replace(FAST, ring_range_bias_sigma_m=0.05))
+    assert not np.any(off_sim.ring_range_bias_m)
+    bias = on_sim.ring_range_bias_m
+    assert bias.shape == (64,) and 0.03 < float(np.std(bias)) < 0.07
+    np.testing.assert_array_equal(bias, LidarSimulator(route, seed=3, settings=on_sim.settings).ring_range_bias_m)
+    assert not np.allclose(bias, LidarSimulator(route, seed=4, settings=on_sim.settings).ring_range_bias_m)
+    off, on = off_sim.simulate(2), on_sim.simulate(2)
+    assert off.points.shape == on.points.shape
+    np.testing.assert_array_equal(off.ring, on.ring)
+    dr = np.linalg.norm(on.points[:, :3], axis=1) - np.linalg.norm(off.points[:, :3], axis=1)
+    np.testing.assert_allclose(dr, bias[on.ring], atol=2e-4)
+
+
+def test_range_noise_defaults_match_real_scans() -> None:
+    """Real KITTI HDL-64E rings are smooth along a ring (~7 mm) and step between rings (a few cm, per laser)."""
+    st = SimSettings()
+    assert st.range_noise_sigma_m < 0.01 < st.ring_range_bias_sigma_m
