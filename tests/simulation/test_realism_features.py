@@ -9,13 +9,14 @@ from scipy import ndimage
 
 from sgm_odometry.simulation import LidarSimulator, builtin_route, make_route
 from sgm_odometry.simulation.meshes import MeshBatch, boxes
-from sgm_odometry.simulation.sensor import GLASS_RETURN_PROB
+from sgm_odometry.simulation.sensor import GLASS_RETURN_PROB, MESH_FENCE_RETURN_PROB
 from scipy.spatial import cKDTree
 
 from sgm_odometry.simulation.world import (
     _RASTER_CODES,
     BUILDING,
     CAR,
+    FENCE,
     LAYERS,
     SIDEWALK,
     RoadNetwork,
@@ -117,3 +118,43 @@ def test_street_buildings_keep_passages_between_them() -> None:
                     assert not other.any(), f"{name} {k} is within 2 m of a neighbour (tile at {x0}, {y0})"
                     checked += 1
     assert checked >= 10
+
+
+def test_mesh_fences_let_rays_through_and_only_tall_fences_are_mesh() -> None:
+    import open3d as o3d
+
+    mb = MeshBatch.concat([
+        boxes(np.array([[5.0, 0.0, -5.0]]), np.array([[0.08, 20.0, 10.0]]), np.zeros(1), FENCE, 7, -0.3),
+        boxes(np.array([[10.0, 0.0, -5.0]]), np.array([[0.5, 20.0, 10.0]]), np.zeros(1), BUILDING, 9, 0.36),
+    ])
+    sc = o3d.t.geometry.RaycastingScene()
+    sc.add_triangles(o3d.core.Tensor(mb.vertices.astype(np.float32)), o3d.core.Tensor(mb.triangles.astype(np.uint32)))
+    scene = types.SimpleNamespace(scene=sc, semantic=mb.semantic, instance=mb.instance, reflectivity=mb.reflectivity)
+    n = 4000
+    az = np.linspace(-0.5, 0.5, n)
+    rays = np.zeros((n, 6), dtype=np.float32)
+    rays[:, 3], rays[:, 4] = np.cos(az), np.sin(az)
+    hit = sc.cast_rays(o3d.core.Tensor(rays))
+    prim = hit["primitive_ids"].numpy().astype(np.int64)
+    sim = LidarSimulator(make_route("test", frames=2), seed=0)
+    _, sem, _, _, _ = sim._through_glass(scene, rays, np.arange(n), hit["t_hit"].numpy(), scene.semantic[prim].copy(),
+                                         scene.instance[prim].copy(), scene.reflectivity[prim].copy(),
+                                         hit["primitive_normals"].numpy(), np.random.default_rng(0))
+    p_fence = 1.0 - (1.0 - MESH_FENCE_RETURN_PROB) ** 2  # a ray crosses the front and the back face of the fence
+    assert abs(np.mean(sem == FENCE) - p_fence) < 0.04 and np.all((sem == FENCE) | (sem == BUILDING))
+    # in a world: some fences are mesh, all of them at least 1 m high; the low walls are solid
+    layer = next(L for L in LAYERS if L.name == "fence")
+    w = World(_straight_street(0.5), 0)
+    heights = {True: [], False: []}
+    for x0 in (0.0, 80.0, 160.0, 240.0):
+        for y0 in (-40.0, 0.0):
+            p = place_layer(w.road, layer, 0, x0, y0, 40.0)
+            if p.xy.shape[0] == 0:
+                continue
+            fb = w._build("fence", p, np.arange(1, p.xy.shape[0] + 1, dtype=np.uint16), np.random.default_rng(0))
+            for k in np.unique(fb.instance):
+                tri = fb.triangles[fb.instance == k]
+                z = fb.vertices[tri.ravel(), 2]
+                heights[bool(np.all(fb.reflectivity[fb.instance == k] < 0))].append(float(z.max() - z.min()))
+    assert len(heights[True]) >= 3 and len(heights[False]) >= 3
+    assert min(heights[True]) >= 1.0 - 1e-3 and min(heights[False]) < 1.0
