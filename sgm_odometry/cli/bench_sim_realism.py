@@ -9,8 +9,11 @@ per-class and grouped point fractions vs the ``content`` table of semantic-kitti
 share beyond 50 m / maximum, instances per class per scan (sgm_odometry.semantics.extract_instances with
 the default semantics config), generation speed, and per class of SURFACE_CLASSES the surface roughness
 (median over points 3-20 m away of the local plane residual: square root of the smallest eigenvalue of the
-covariance of the 12 nearest points [cm]) and the share of points with intensity 0. These two are what a
-segmenter trained on the simulator can tell vegetation from walls and fences and cars from the rest by.
+covariance of the 12 nearest points [cm]), the range relief along and across the rings (median |second
+difference of the range| of neighbouring pixels in the 64 x 1024 range image, 3-20 m [cm]: a real HDL-64E is
+smooth along a ring and steps between rings, its lasers' own offsets) and the share of points with intensity 0.
+These are what a segmenter trained on the simulator can tell vegetation from walls and fences and cars from
+the rest by.
 
 Motion: the route's constant-velocity predictability (``evaluation.motion``: median rotation error per frame
 about roll / pitch / yaw and translation error of the prediction KISS-ICP makes) against KITTI's GT poses
@@ -107,6 +110,7 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
         nb = xyz[nn] - xyz[nn].mean(axis=1, keepdims=True)
         ev = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", nb, nb) / 12.0)
         rough[sel] = np.sqrt(np.maximum(ev[:, 0], 0.0)) * 100.0
+    along, across, pix_train = _relief(points, train)
     ids = {v: k for k, v in names.items()}
     out: dict[str, dict[str, float]] = {}
     for name in SURFACE_CLASSES:
@@ -115,9 +119,33 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
             continue
         rv = rough[m]
         rv = rv[np.isfinite(rv)]
+        pa, pc = along[pix_train == ids[name]], across[pix_train == ids[name]]
+        pa, pc = pa[np.isfinite(pa)], pc[np.isfinite(pc)]
         out[name] = {"roughness_cm": float(np.median(rv)) if rv.size >= 20 else float("nan"),
+                     "relief_along_cm": float(np.median(pa)) if pa.size >= 20 else float("nan"),
+                     "relief_across_cm": float(np.median(pc)) if pc.size >= 20 else float("nan"),
                      "zero_intensity": float(np.mean(points[m, 3] == 0.0))}
     return out
+
+
+def _relief(points: Any, train: Any) -> tuple[Any, Any, Any]:
+    """Range relief in the 64 x 1024 range image, pixels 3-20 m away: |second difference of the range| [cm]
+    along a row (a laser ring: sensor noise and surface texture) and across rows (plus each laser's own offset),
+    NaN where a neighbour is empty or out of range, and the pixel's train class. Each (64, 1024)."""
+    import numpy as np
+
+    from sgm_odometry.segmentation.projection import ProjectionParams, project, project_labels
+
+    ri = project(np.asarray(points, dtype=np.float32), ProjectionParams(width=1024))
+    r = ri.image[0].astype(np.float64)
+    ok = ri.mask & (r > 3.0) & (r < 20.0)
+    along = np.full(r.shape, np.nan)
+    across = np.full(r.shape, np.nan)
+    v = ok[:, 1:-1] & ok[:, :-2] & ok[:, 2:]
+    along[:, 1:-1][v] = (np.abs(r[:, 1:-1] - 0.5 * (r[:, :-2] + r[:, 2:])) * 100.0)[v]
+    v = ok[1:-1] & ok[:-2] & ok[2:]
+    across[1:-1][v] = (np.abs(r[1:-1] - 0.5 * (r[:-2] + r[2:])) * 100.0)[v]
+    return along, across, project_labels(train, ri, fill=-1)
 
 
 def _stats(scan: Any, sem_cfg: Any, extract: Any) -> dict[str, Any]:
@@ -161,7 +189,7 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     s["class_fractions"] = {k: agg([r["class_fractions"].get(k, 0.0) for r in rows]) for k in names}
     surf: dict[str, Any] = {}
     for name in SURFACE_CLASSES:
-        for key in ("roughness_cm", "zero_intensity"):
+        for key in ("roughness_cm", "relief_along_cm", "relief_across_cm", "zero_intensity"):
             vals = [r["surface"][name][key] for r in rows if name in r["surface"] and np.isfinite(r["surface"][name][key])]
             if vals:
                 surf.setdefault(name, {})[key] = agg(vals)
@@ -257,10 +285,15 @@ def run(args: argparse.Namespace) -> int:
               f"{content[g]:8.4f}  {'yes' if verdict[g] else 'NO'}")
     for name in sorted(set(simu["class_fractions"]) | set(real["class_fractions"] if real else [])):
         print(f"{'  ' + name:28s} {cell(real, 'class_fractions', '.4f', name):34s} {cell(simu, 'class_fractions', '.4f', name):34s}")
-    print("surface per class (roughness: local plane residual [cm], points 3-20 m; zero: share of intensity-0 points):")
+    print("surface per class (roughness: local plane residual [cm], points 3-20 m; relief along / across: median |second "
+          "difference of the range| [cm] along a ring / across rings in the 64 x 1024 range image, 3-20 m; zero: share of "
+          "intensity-0 points):")
+    label = {"roughness_cm": " roughness", "relief_along_cm": " relief along", "relief_across_cm": " relief across",
+             "zero_intensity": " zero int."}
     for name in SURFACE_CLASSES:
-        for key, fmt in (("roughness_cm", ".2f"), ("zero_intensity", ".2f")):
-            print(f"{'  ' + name + (' roughness' if key == 'roughness_cm' else ' zero int.'):28s} "
+        for key, fmt in (("roughness_cm", ".2f"), ("relief_along_cm", ".2f"), ("relief_across_cm", ".2f"),
+                         ("zero_intensity", ".2f")):
+            print(f"{'  ' + name + label[key]:28s} "
                   f"{cell(real.get('surface', {}).get(name) if real else None, key, fmt):34s} "
                   f"{cell(simu['surface'].get(name), key, fmt):34s}")
     if "instances" in simu:

@@ -1,0 +1,50 @@
+"""bench sim-realism: the range-relief figures, and the bench end to end on a few frames."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from sgm_odometry.cli import main
+from sgm_odometry.cli.bench_sim_realism import _relief
+from sgm_odometry.simulation.sensor import HDL64E_ELEVATIONS_DEG
+
+
+def _cylinder_wall(noise_m: float, ring_offset_m: np.ndarray | None = None) -> np.ndarray:
+    """A round wall 10 m around the sensor seen by 64 rings x 2048 columns, with range noise / ring offsets."""
+    rng = np.random.default_rng(0)
+    el = np.deg2rad(np.asarray(HDL64E_ELEVATIONS_DEG))[:, None]
+    az = np.linspace(-np.pi, np.pi, 2048, endpoint=False)[None, :]
+    r = 10.0 / np.cos(el) + rng.normal(0.0, noise_m, (64, 2048))
+    if ring_offset_m is not None:
+        r = r + ring_offset_m[:, None]
+    r = np.broadcast_to(r, (64, 2048))
+    pts = np.stack([r * np.cos(el) * np.cos(az), r * np.cos(el) * np.sin(az), r * np.sin(el) * np.ones_like(az),
+                    np.full((64, 2048), 0.3)], -1).reshape(-1, 4)
+    return pts.astype(np.float32)
+
+
+def test_relief_reads_noise_along_rings_and_offsets_across() -> None:
+    pts = _cylinder_wall(0.01)
+    along, across, cls = _relief(pts, np.full(len(pts), 13))
+    a = along[np.isfinite(along)]
+    assert a.size > 20000 and np.all(cls[np.isfinite(along)] == 13)
+    # |N(0, 1.5 sigma^2)| has median 0.83 sigma; the closest of the 2 points per pixel is kept, which lowers it a bit
+    assert 0.5 < np.median(a) < 0.9
+    a2, _, _ = _relief(_cylinder_wall(0.02), np.full(len(pts), 13))
+    assert 1.8 < np.nanmedian(a2) / np.median(a) < 2.2  # in proportion to the noise
+    offsets = np.random.default_rng(1).normal(0.0, 0.04, 64)
+    along2, across2, _ = _relief(_cylinder_wall(0.01, offsets), np.full(len(pts), 13))
+    assert abs(np.nanmedian(along2) - np.median(a)) < 0.1  # a ring's own offset does not show along it ...
+    assert np.nanmedian(across2) > 2.0 * np.nanmedian(across)  # ... but across the rings
+
+
+def test_bench_sim_realism_end_to_end(tmp_path: Path) -> None:
+    js = tmp_path / "r.json"
+    assert main(["bench", "sim-realism", "--frames", "2", "--speed-frames", "1", "--route", "test", "--json", str(js)]) == 0
+    rep = json.loads(js.read_text())
+    simu = rep["simulated"] if "simulated" in rep else rep["sim"]
+    surf = simu["surface"]
+    assert any("relief_along_cm" in v for v in surf.values())
