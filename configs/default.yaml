@@ -339,8 +339,8 @@ segmentation:
     - 0
     - 1
     - 2
-    row_curvature: false
-    stem_stride_w: 2
+    row_curvature: true
+    stem_stride_w: 1
     epochs: 40
     steps_per_epoch: 150
     batch_size: 8

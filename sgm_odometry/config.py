@@ -604,10 +604,12 @@ class SegmentationTrainingConfig(_Strict):
     widths: list[int] = Field(default_factory=lambda: [16, 32, 64, 96], min_length=2, description="stem + encoder stage widths")
     blocks: list[int] = Field(default_factory=lambda: [0, 1, 2], min_length=1, description="residual blocks per encoder stage")
     row_curvature: bool = Field(
-        False, description="a 7th input channel: the range's curvature along each row (centimetre relief: hedges vs "
-        "walls and fences)"
+        True, description="a 7th input channel: the range's curvature along each row (centimetre relief: hedges vs "
+        "walls and fences; the shipped weights since v5)"
     )
-    stem_stride_w: int = Field(2, ge=1, le=4, description="the stem conv strides the width by this (the head upsamples back)")
+    stem_stride_w: int = Field(
+        1, ge=1, le=4, description="the stem conv strides the width by this (the head upsamples back; v1-v3: 2, since v4: 1)"
+    )
     epochs: int = Field(40, ge=1, description="epochs (the time budget usually ends training first)")
     steps_per_epoch: int = Field(150, ge=1, description="optimiser steps per epoch")
     batch_size: int = Field(8, ge=1, description="crops per step")
