@@ -44,4 +44,4 @@ def test_shipped_weights_on_a_real_frame() -> None:
     assert acc > ACC_FLOOR, acc
 
 
-ACC_FLOOR = 0.15  # measured 0.362 with the shipped weights (07/000000; 0.278 before the intensity matching); a broken input path gives ~0.03
+ACC_FLOOR = 0.15  # measured 0.434 with the shipped weights v5 (07/000000; v4 ~0.36, 0.278 before the intensity matching); a broken input path gives ~0.03
