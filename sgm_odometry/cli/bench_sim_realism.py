@@ -134,18 +134,16 @@ def _relief(points: Any, train: Any) -> tuple[Any, Any, Any]:
     NaN where a neighbour is empty or out of range, and the pixel's train class. Each (64, 1024)."""
     import numpy as np
 
-    from sgm_odometry.segmentation.projection import ProjectionParams, project, project_labels
+    from sgm_odometry.segmentation.projection import ProjectionParams, project, project_labels, range_second_difference
 
     ri = project(np.asarray(points, dtype=np.float32), ProjectionParams(width=1024))
-    r = ri.image[0].astype(np.float64)
-    ok = ri.mask & (r > 3.0) & (r < 20.0)
-    along = np.full(r.shape, np.nan)
-    across = np.full(r.shape, np.nan)
-    v = ok[:, 1:-1] & ok[:, :-2] & ok[:, 2:]
-    along[:, 1:-1][v] = (np.abs(r[:, 1:-1] - 0.5 * (r[:, :-2] + r[:, 2:])) * 100.0)[v]
-    v = ok[1:-1] & ok[:-2] & ok[2:]
-    across[1:-1][v] = (np.abs(r[1:-1] - 0.5 * (r[:-2] + r[2:])) * 100.0)[v]
-    return along, across, project_labels(train, ri, fill=-1)
+    r = ri.image[0]
+    near = ri.mask & (r > 3.0) & (r < 20.0)
+    relief = []
+    for axis in (-1, -2):
+        d2, ok = range_second_difference(r, near, axis)
+        relief.append(np.where(ok, np.abs(d2.astype(np.float64)) * 100.0, np.nan))
+    return relief[0], relief[1], project_labels(train, ri, fill=-1)
 
 
 def _stats(scan: Any, sem_cfg: Any, extract: Any) -> dict[str, Any]:

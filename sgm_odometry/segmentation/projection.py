@@ -105,3 +105,18 @@ def project_labels(labels: NDArray[np.integer], rimg: RangeImage, fill: int = 0)
     out = np.full(rimg.mask.shape, fill, dtype=np.int64)
     out[rimg.mask] = np.asarray(labels)[rimg.pixel_point[rimg.mask]]
     return out
+
+
+def range_second_difference(range_m: NDArray[np.floating], valid: NDArray[np.bool_],
+                            axis: int = -1) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """``r[i] - (r[i-1] + r[i+1]) / 2`` [m] along ``axis`` of a (..., H, W) range image (-1: along the rows, the
+    laser rings; -2: across them), and where it is defined (the pixel and both neighbours ``valid``; never at
+    the first and last index). Both (..., H, W); the difference is 0 where undefined.
+    """
+    r = np.moveaxis(np.asarray(range_m, dtype=np.float32), axis, -1)
+    m = np.moveaxis(np.asarray(valid, dtype=bool), axis, -1)
+    d2 = np.zeros(r.shape, dtype=np.float32)
+    ok = np.zeros(r.shape, dtype=bool)
+    ok[..., 1:-1] = m[..., 1:-1] & m[..., :-2] & m[..., 2:]
+    d2[..., 1:-1] = np.where(ok[..., 1:-1], r[..., 1:-1] - np.float32(0.5) * (r[..., :-2] + r[..., 2:]), np.float32(0.0))
+    return np.moveaxis(d2, -1, axis), np.moveaxis(ok, -1, axis)

@@ -31,7 +31,7 @@ from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.segmentation.intensity import DEFAULT_BINS, MODES, RunningIntensityMatcher, match_intensities
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec, fuse_batchnorm
 from sgm_odometry.segmentation.postprocess import KnnParams, knn_labels
-from sgm_odometry.segmentation.projection import ProjectionParams, RangeImage, project
+from sgm_odometry.segmentation.projection import ProjectionParams, RangeImage, project, range_second_difference
 
 log = logging.getLogger(__name__)
 
@@ -64,13 +64,8 @@ def row_curvature(range_m: NDArray[np.floating], mask: NDArray[np.bool_]) -> NDA
     The network sees centimetre relief through it (a flat wall or road reads ~0.1, a hedge ~1 with the real
     sensor's ~7 mm noise along a ring), which the range channel, normalised by ~10 m, hides.
     """
-    r = np.asarray(range_m, dtype=np.float32)
-    m = np.asarray(mask, dtype=bool)
-    out = np.zeros(r.shape, dtype=np.float32)
-    ok = m[..., 1:-1] & m[..., :-2] & m[..., 2:]
-    d2 = (r[..., 1:-1] - np.float32(0.5) * (r[..., :-2] + r[..., 2:])) * np.float32(1.0 / ROW_CURVATURE_SCALE_M)
-    out[..., 1:-1] = np.where(ok, np.clip(d2, -ROW_CURVATURE_CLIP, ROW_CURVATURE_CLIP), np.float32(0.0))
-    return out
+    d2, _ok = range_second_difference(range_m, mask, axis=-1)  # 0 where undefined
+    return np.clip(d2 * np.float32(1.0 / ROW_CURVATURE_SCALE_M), -ROW_CURVATURE_CLIP, ROW_CURVATURE_CLIP)
 
 
 def network_input(image: NDArray[np.floating], mask: NDArray[np.bool_], mean: NDArray[np.floating],

@@ -151,6 +151,10 @@ class LidarSimulator:
         s = self.settings
         self.sensor = sensor or HDL64E(range_noise_sigma_m=s.range_noise_sigma_m, dropout_prob=s.dropout_prob,
                                        detection_range_m=s.detection_range_m)
+        #: (n_rings,) range offset of each laser [m]: fixed for a simulator seed (one sensor per world), Gaussian
+        #: with sigma ``ring_range_bias_sigma_m`` (zeros when it is 0)
+        self.ring_range_bias_m = (np.random.default_rng([self.seed, 11]).standard_normal(self.sensor.n_rings)
+                                  .astype(np.float32) * np.float32(s.ring_range_bias_sigma_m))
         self._road = None
         self._world: World | None = None
         self._scenes: OrderedDict[tuple[int, int], _Scene] = OrderedDict()
@@ -159,14 +163,6 @@ class LidarSimulator:
 
     def __len__(self) -> int:
         return len(self.route)
-
-    @property
-    def ring_range_bias_m(self) -> NDArray[np.float32]:
-        """(n_rings,) range offset of each laser [m]: fixed for a simulator seed (one sensor per world), Gaussian
-        with sigma ``ring_range_bias_sigma_m`` (zeros when it is 0)."""
-        sigma = np.float32(self.settings.ring_range_bias_sigma_m)
-        rng = np.random.default_rng([self.seed, 11])
-        return (rng.standard_normal(self.sensor.n_rings).astype(np.float32) * sigma).astype(np.float32)
 
     @property
     def world(self) -> World:
