@@ -251,8 +251,10 @@ simulation:
   dropout_prob: 0.005
   detection_range_m: 62.0
   foliage_depth_m: 0.08
-  grass_depth_m: 0.01
+  grass_depth_m: 0.015
   mesh_depth_m: 0.03
+  facade_windows: true
+  lane_offset_m: 1.6
   dark_returns: true
   intensity_floor_power: 0.2
   ray_threads: 0

@@ -497,12 +497,20 @@ class SimulationConfig(_Strict):
         "foliage (rough leaf volumes, not surfaces; 0: off)"
     )
     grass_depth_m: float = Field(
-        0.01, ge=0.0, le=0.2, description="terrain (grass) returns come from an exponential depth of this mean below "
+        0.015, ge=0.0, le=0.2, description="terrain (grass) returns come from an exponential depth of this mean below "
         "the top of the grass, normal to the ground (0: off)"
     )
     mesh_depth_m: float = Field(
         0.03, ge=0.0, le=1.0, description="returns from see-through (mesh) fences come from an exponential depth of this "
         "mean behind the face (0: off)"
+    )
+    facade_windows: bool = Field(
+        True, description="building facades get recessed windows: a third of their returns are lost, the others "
+        "come from the frame or the room behind (real walls are not flat planes)"
+    )
+    lane_offset_m: float = Field(
+        1.6, ge=0.0, le=3.0, description="the route keeps this far right of the street's centreline (right-hand "
+        "traffic: the facades, parked cars and poles on the right are nearer than those on the left)"
     )
     dark_returns: bool = Field(
         True, description="some returns read intensity 0, with a per-material probability measured on real scans "

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from sgm_odometry.simulation.facades import window_extra_range, window_mask
 from sgm_odometry.simulation.meshes import GROUND, MeshBatch
 from sgm_odometry.simulation.routes import FRAME_DT_S, Route
 from sgm_odometry.simulation.sensor import (
@@ -32,6 +33,7 @@ from sgm_odometry.simulation.sensor import (
     received_power,
 )
 from sgm_odometry.simulation.world import (
+    BUILDING,
     DARK_RETURN_PROB,
     FENCE,
     GROUND_CLASSES,
@@ -61,8 +63,10 @@ class SimSettings:
     dropout_prob: float = 0.005
     detection_range_m: float = 62.0
     foliage_depth_m: float = 0.08
-    grass_depth_m: float = 0.01
+    grass_depth_m: float = 0.015
     mesh_depth_m: float = 0.03
+    facade_windows: bool = True
+    lane_offset_m: float = 1.6
     dark_returns: bool = True
     intensity_floor_power: float = 0.2
     ray_threads: int = 0
@@ -169,7 +173,8 @@ class LidarSimulator:
         """The world (built on first use: the road network needs all route poses)."""
         if self._world is None:
             s = self.settings
-            road = build_road_network(self.route.T_world_lidar, self.seed, self.sensor.mount_height_m)
+            road = build_road_network(self.route.T_world_lidar, self.seed, self.sensor.mount_height_m,
+                                      lane_offset_m=s.lane_offset_m)
             self._world = World(road, self.seed, tile_size_m=s.tile_size_m, tile_cache=s.tile_cache,
                                 stuff_instance_ids=s.stuff_instance_ids, moving_objects=s.moving_objects)
             p = self.route.T_world_lidar[:, :2, 3]
@@ -277,6 +282,14 @@ class LidarSimulator:
         glass_v = refl_v < 0
         t, sem_v, inst_v, refl_v, nv = self._through_glass(scene, rays, idx, t, sem_v, inst_v, refl_v, nv, rng)
         mesh_v = glass_v & (sem_v == FENCE)  # returns from a mesh fence (not from what lies behind it)
+        if self.settings.facade_windows:  # recessed windows: lost returns, or returns from the rooms behind
+            b = np.flatnonzero(sem_v == BUILDING)
+            if b.size:
+                db = dw[idx[b]]
+                pw = rays[idx[b], :3].astype(np.float64) + db.astype(np.float64) * t[b, None]
+                on, recess = window_mask(pw, nv[b], inst_v[b], self.seed)
+                cos_b = np.abs(nv[b, 0] * db[:, 0] + nv[b, 1] * db[:, 1] + nv[b, 2] * db[:, 2])
+                t[b] += window_extra_range(on, recess, cos_b, rng)
         ok = np.isfinite(t)
         if not np.all(ok):
             idx, t, sem_v, inst_v, refl_v, nv, mesh_v = (a[ok] for a in (idx, t, sem_v, inst_v, refl_v, nv, mesh_v))

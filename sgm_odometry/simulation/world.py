@@ -107,6 +107,7 @@ class RoadNetwork:
         s_m: (S,) arc length along the route [m]; urbanity: (S,) in [0, 1];
         road_half_m, parking_m, sidewalk_m: (S,) widths [m] of the road half, parking lane, sidewalk.
         open_land: (S,) bool, open country (fields): hardly any objects, so few semantic instances.
+        lane_offset_m: the route drives this far right of the centreline (right-hand traffic).
     """
 
     xy: NDArray[np.float64]
@@ -119,6 +120,7 @@ class RoadNetwork:
     sidewalk_m: NDArray[np.float64]
     open_land: NDArray[np.bool_]
     tree: cKDTree
+    lane_offset_m: float = 0.0
 
     @property
     def length_m(self) -> float:
@@ -158,8 +160,12 @@ class RoadNetwork:
 
 
 def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_height_m: float = 1.73,
-                       spacing_m: float = 1.0) -> RoadNetwork:
-    """Road centreline from the LiDAR poses (N,4,4) of the whole route (only positions are kept)."""
+                       spacing_m: float = 1.0, lane_offset_m: float = 0.0) -> RoadNetwork:
+    """Road centreline from the LiDAR poses (N,4,4) of the whole route (only positions are kept).
+
+    The centreline runs ``lane_offset_m`` left of the route: the ego vehicle keeps to its (right) lane, so the
+    buildings, parked cars and poles on its right are nearer than those on its left, as in real drives.
+    """
     p = T_world_lidar[:, :3, 3]
     # the road surface lies mount_height_m below the sensor along the sensor's up axis
     ground = p - mount_height_m * T_world_lidar[:, :3, 2]
@@ -180,15 +186,18 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
         s = ss
     tan = np.gradient(xy, axis=0) if xy.shape[0] > 1 else np.array([[1.0, 0.0]])
     tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-9)
+    xy = xy + lane_offset_m * np.c_[-tan[:, 1], tan[:, 0]]
     urb = 0.65 * value_noise(xy, 260.0, seed, 1) + 0.35 * value_noise(xy, 110.0, seed, 7)
     urb = np.clip((urb - 0.25) / 0.5, 0.0, 1.0)
     open_land = (urb <= 0.33) & (value_noise(xy, 240.0, seed, 6) > 0.75)
     wobble = value_noise(xy, 90.0, seed, 2)
-    road_half = np.where(urb > 0.62, 3.7, np.where(urb > 0.33, 3.3, 3.0)) + 0.6 * wobble
-    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.37, 0.53)
+    road_half = np.where(urb > 0.62, 3.4, np.where(urb > 0.33, 3.3, 3.0)) + 0.6 * wobble
+    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.47, 0.53)
     parking = np.where(parking_on & (urb > 0.33), 2.1, 0.0)
-    sidewalk = np.where(urb > 0.62, 3.6, np.where(urb > 0.33, 2.6, 0.0)) + 0.8 * wobble * (urb > 0.33)
-    return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, open_land, cKDTree(xy))
+    # city sidewalks 1.3-3.4 m: the facades on the right stand 5-7 m from the sensor, as in KITTI 00 and 07
+    narrow = value_noise(xy, 130.0, seed, 8)
+    sidewalk = np.where(urb > 0.62, 1.3 + 1.6 * narrow + 0.5 * wobble, np.where(urb > 0.33, 2.6 + 0.8 * wobble, 0.0))
+    return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, open_land, cKDTree(xy), float(lane_offset_m))
 
 
 # --- object layers ------------------------------------------------------------------------------------
@@ -221,7 +230,7 @@ LAYERS: tuple[Layer, ...] = (
     Layer("block", 26, 12.0, 13.0, "side", (16.0, 140.0), (0.0, 0.6, 0.9)),
     Layer("house", 12, 8.0, 12.0, "side", (2.0, 10.0), (0.3, 0.95, 0.0), snap_m=2.5),
     Layer("farm", 13, 25.0, 60.0, "side", (12.0, 45.0), (0.12, 0.0, 0.0)),
-    Layer("fence", 14, 6.0, 9.0, "side", (0.0, 3.0), (0.25, 0.55, 0.05), snap_m=0.5),
+    Layer("fence", 14, 6.0, 9.0, "side", (0.0, 3.0), (0.25, 0.55, 0.05), snap_m=1.0),
     Layer("hedge", 15, 4.0, 5.0, "side", (0.3, 3.5), (0.5, 0.9, 0.45), snap_m=1.0),
     Layer("street_tree", 16, 4.0, 9.0, "park", (0.0, 3.0), (0.0, 0.5, 0.5), snap_m=0.7),
     Layer("treeline", 27, 4.0, 6.5, "side", (1.5, 7.0), (0.75, 0.2, 0.0)),
@@ -473,7 +482,7 @@ class World:
             if name in ("building_urban", "house") and p.gap_m is not None:
                 # keep a passage (>= 3 m) to the neighbours so that buildings stay separate instances
                 along = np.clip(np.minimum(along, p.gap_m - 3.0), 4.0, None)
-            setback = np.where(name == "house", 3.0, 1.2) * u[:, 5]
+            setback = np.where(name == "house", 3.0, 0.6) * u[:, 5]
             centre = p.xy + p.normal * (depth / 2 + setback)[:, None]
             ok = self._clear_of_streets(centre, p.yaw, along, depth)
             mb = boxes(np.c_[centre, z_t - 0.3][ok], np.c_[along, depth, h + 0.3][ok], p.yaw[ok], BUILDING,
@@ -620,7 +629,8 @@ class World:
         # vehicles use the other lane (3.3 m left of the route, both directions), pedestrians the sidewalks
         side = np.where(M["kind"] == 0, 1.0, M["side"])
         normal = np.c_[-tan[:, 1], tan[:, 0]] * side[:, None]
-        lateral = np.where(M["kind"] == 0, 3.3 + 0.3 * (M["u"][:, 6] - 0.5), e_park + 1.3)
+        lane = 3.3 - self.road.lane_offset_m
+        lateral = np.where(M["kind"] == 0, lane + 0.3 * (M["u"][:, 6] - 0.5), e_park + 1.3)
         pos = xy + normal * lateral[:, None]
         yaw = np.arctan2(tan[:, 1], tan[:, 0]) + np.where(forward, 0.0, np.pi)
         far = np.linalg.norm(pos - ego_xy[None, :2], axis=1) > 5.0
@@ -657,6 +667,7 @@ class World:
         if not np.any(ok):
             return MeshBatch.empty()
         xy, _, tan = self.road.at_arclength(s[ok])
+        xy = xy - self.road.lane_offset_m * np.c_[-tan[:, 1], tan[:, 0]]  # in the ego's lane
         far = np.linalg.norm(xy - ego_xy[None, :2], axis=1) > 8.0
         xy, tan, u = xy[far], tan[far], u[ok][far]
         ids = (37000 + (k % 1400) * 2 + np.flatnonzero(ok)[far]).astype(np.uint16)

@@ -76,11 +76,11 @@ def test_simulated_vegetation_and_grass_lie_behind_their_surfaces() -> None:
 
 
 def test_simulated_cars_read_zero_about_half_of_the_time() -> None:
-    f = LidarSimulator(make_route("test", frames=4), seed=3, settings=FAST).simulate(1)
+    f = LidarSimulator(make_route("test", frames=4), seed=1, settings=FAST).simulate(1)
     car = (f.semantic_raw == CAR) & (np.linalg.norm(f.points[:, :3], axis=1) < 20.0)
     assert car.sum() > 300
     assert 0.4 < float(np.mean(f.points[car, 3] == 0)) < 0.7  # real SemanticKITTI: 0.54
-    no_dark = LidarSimulator(make_route("test", frames=4), seed=3,
+    no_dark = LidarSimulator(make_route("test", frames=4), seed=1,
                              settings=dataclasses.replace(FAST, dark_returns=False)).simulate(1)
     car2 = (no_dark.semantic_raw == CAR) & (np.linalg.norm(no_dark.points[:, :3], axis=1) < 20.0)
     assert float(np.mean(no_dark.points[car2, 3] == 0)) < 0.2
