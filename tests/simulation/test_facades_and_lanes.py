@@ -1,0 +1,99 @@
+"""Session-12 simulator: recessed facade windows and the right-hand lane offset."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from sgm_odometry.simulation import LidarSimulator, SimSettings, builtin_route, make_route
+from sgm_odometry.simulation.facades import WINDOW_LOST, WINDOW_RECESS, window_extra_range, window_mask
+from sgm_odometry.simulation.world import BUILDING, World, build_road_network
+
+FAST = SimSettings(neighbourhood_tiles=1, tile_cache=16)
+
+
+def _wall_grid(normal_xy: tuple[float, float], n: int = 40000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(n,3) points on a 60 m x 20 m wall whose normal is ``normal_xy``, and their normals."""
+    rng = np.random.default_rng(seed)
+    nx, ny = normal_xy
+    t = np.array([-ny, nx])
+    a = rng.uniform(-30, 30, n)
+    z = rng.uniform(0, 20, n)
+    p = np.c_[t[0] * a + 5 * nx, t[1] * a + 5 * ny, z]
+    return p, np.tile(np.array([nx, ny, 0.0], np.float32), (n, 1))
+
+
+def test_windows_cover_part_of_a_wall_in_a_grid_fixed_per_building() -> None:
+    p, nrm = _wall_grid((0.6, 0.8))
+    masks = {i: window_mask(p, nrm, np.full(p.shape[0], i), seed=0) for i in range(1, 41)}
+    windowed = [i for i, (on, _) in masks.items() if on.any()]
+    assert 28 <= len(windowed) <= 40  # WINDOWED_SHARE 0.85 of 40 buildings
+    for i in windowed:
+        on, recess = masks[i]
+        assert 0.08 < float(on.mean()) < 0.5
+        assert np.all((recess >= 0.10) & (recess <= 0.25))
+    a, b = windowed[:2]
+    assert not np.array_equal(masks[a][0], masks[b][0])  # each building has its own grid
+    np.testing.assert_array_equal(masks[a][0], window_mask(p, nrm, np.full(p.shape[0], a), seed=0)[0])
+    assert not np.array_equal(masks[a][0], window_mask(p, nrm, np.full(p.shape[0], a), seed=1)[0])
+
+
+def test_roofs_and_floors_have_no_windows() -> None:
+    p, _ = _wall_grid((1.0, 0.0))
+    up = np.tile(np.array([0.0, 0.0, 1.0], np.float32), (p.shape[0], 1))
+    for i in range(1, 10):
+        on, _ = window_mask(p, up, np.full(p.shape[0], i), 0)
+        assert not on.any()
+
+
+def test_window_returns_are_lost_recessed_or_from_the_room() -> None:
+    rng = np.random.default_rng(0)
+    n = 60000
+    on = np.zeros(n, bool)
+    on[: n // 2] = True
+    extra = window_extra_range(on, np.full(n, 0.2), np.full(n, 1.0, np.float32), rng)
+    assert np.all(extra[n // 2:] == 0)
+    w = extra[: n // 2]
+    lost = np.isinf(w)
+    assert abs(lost.mean() - WINDOW_LOST) < 0.01
+    recess = np.isclose(w, 0.2)
+    assert abs(recess.mean() - WINDOW_RECESS) < 0.01
+    room = ~lost & ~recess
+    assert 1.7 < float(np.mean(w[room] - 0.2)) < 2.3  # exponential room depth, mean 2 m
+    # at grazing incidence the recess is longer along the ray (cos clipped at 0.2)
+    g = window_extra_range(np.ones(2000, bool), np.full(2000, 0.2), np.full(2000, 0.1, np.float32), rng)
+    assert np.isclose(np.min(g[np.isfinite(g)]), 1.0)
+
+
+def test_windows_reach_the_scans_and_can_be_turned_off() -> None:
+    route = make_route("test", frames=4)
+    on = LidarSimulator(route, seed=1, settings=FAST).simulate(1)
+    off = LidarSimulator(route, seed=1, settings=dataclasses.replace(FAST, facade_windows=False)).simulate(1)
+    b_on = int(np.sum(on.semantic_raw == BUILDING))
+    b_off = int(np.sum(off.semantic_raw == BUILDING))
+    assert b_off > 2000
+    assert b_on < b_off  # lost returns on glass
+    r_on = np.linalg.norm(on.points[on.semantic_raw == BUILDING, :3], axis=1)
+    r_off = np.linalg.norm(off.points[off.semantic_raw == BUILDING, :3], axis=1)
+    assert np.mean(r_on) > np.mean(r_off)  # returns from inside the rooms
+
+
+def test_the_route_keeps_to_the_right_of_the_centreline() -> None:
+    T = builtin_route("demo").T_world_lidar
+    centred = build_road_network(T, 5, lane_offset_m=0.0)
+    right = build_road_network(T, 5, lane_offset_m=1.6)
+    assert right.lane_offset_m == 1.6
+    p = T[::50, :2, 3]
+    d0, _ = centred.query(p)
+    d1, idx = right.query(p)
+    assert np.median(d0) < 0.5 and abs(np.median(d1) - 1.6) < 0.2  # samples every 1 m along the street
+    # the centreline lies to the left of the driving direction
+    fwd = T[::50, :2, 0]
+    off = right.xy[idx] - p
+    assert np.median(fwd[:, 0] * off[:, 1] - fwd[:, 1] * off[:, 0]) > 1.0
+    # cars in the ego's lane drive on the route, not on the centreline (t = 5 s: one is present, seed 5)
+    lead = World(right, 5)._lane_traffic(5.0, 500.0, np.array([1e9, 1e9]))
+    assert lead.n_triangles
+    c = lead.vertices.reshape(-1, 3)[:, :2].mean(0)
+    assert np.min(np.linalg.norm(T[:, :2, 3] - c, axis=1)) < 1.0
