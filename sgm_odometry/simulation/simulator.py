@@ -287,9 +287,9 @@ class LidarSimulator:
             if b.size:
                 db = dw[idx[b]]
                 pw = rays[idx[b], :3].astype(np.float64) + db.astype(np.float64) * t[b, None]
-                on, recess = window_mask(pw, nv[b], inst_v[b], self.seed)
+                on, depth = window_mask(pw, nv[b], inst_v[b], self.seed)
                 cos_b = np.abs(nv[b, 0] * db[:, 0] + nv[b, 1] * db[:, 1] + nv[b, 2] * db[:, 2])
-                t[b] += window_extra_range(on, recess, cos_b, rng)
+                t[b] += window_extra_range(on, depth, cos_b, rng)
         ok = np.isfinite(t)
         if not np.all(ok):
             idx, t, sem_v, inst_v, refl_v, nv, mesh_v = (a[ok] for a in (idx, t, sem_v, inst_v, refl_v, nv, mesh_v))

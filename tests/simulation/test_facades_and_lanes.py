@@ -7,7 +7,8 @@ import dataclasses
 import numpy as np
 
 from sgm_odometry.simulation import LidarSimulator, SimSettings, builtin_route, make_route
-from sgm_odometry.simulation.facades import WINDOW_LOST, WINDOW_RECESS, window_extra_range, window_mask
+from sgm_odometry.simulation.facades import (ROOM_DEPTH_M, WINDOW_BLIND, WINDOW_GLASS, WINDOW_LOST, window_extra_range,
+                                             window_mask)
 from sgm_odometry.simulation.world import BUILDING, World, build_road_network
 
 FAST = SimSettings(neighbourhood_tiles=1, tile_cache=16)
@@ -30,9 +31,9 @@ def test_windows_cover_part_of_a_wall_in_a_grid_fixed_per_building() -> None:
     windowed = [i for i, (on, _) in masks.items() if on.any()]
     assert 28 <= len(windowed) <= 40  # WINDOWED_SHARE 0.85 of 40 buildings
     for i in windowed:
-        on, recess = masks[i]
+        on, depth = masks[i]
         assert 0.08 < float(on.mean()) < 0.5
-        assert np.all((recess >= 0.10) & (recess <= 0.25))
+        assert np.all((depth >= 0.10) & (depth <= 0.25 + ROOM_DEPTH_M[1]))
     a, b = windowed[:2]
     assert not np.array_equal(masks[a][0], masks[b][0])  # each building has its own grid
     np.testing.assert_array_equal(masks[a][0], window_mask(p, nrm, np.full(p.shape[0], a), seed=0)[0])
@@ -47,23 +48,37 @@ def test_roofs_and_floors_have_no_windows() -> None:
         assert not on.any()
 
 
-def test_window_returns_are_lost_recessed_or_from_the_room() -> None:
+def test_each_window_returns_from_one_static_depth() -> None:
+    p, nrm = _wall_grid((1.0, 0.0), n=200000)
+    on, depth = window_mask(p, nrm, np.full(p.shape[0], 7), seed=2)
+    assert on.any()
+    # windows: blocks of the grid; within one window (same cell) every hit has the same depth
+    along = p[on, 1]
+    z = p[on, 2]
+    d = depth[on]
+    cells = np.unique(np.c_[np.floor(along / 0.05), np.floor(z / 0.05)], axis=0, return_inverse=True)[1].ravel()
+    spread = np.array([np.ptp(d[cells == c]) for c in np.unique(cells)[:200]])
+    assert np.all(spread < 1e-9)
+    recess = float(d.min())
+    kinds = np.unique(np.round(d - recess, 6))
+    assert kinds.size >= 3  # blinds, glass and rooms at several depths
+    assert kinds.max() <= ROOM_DEPTH_M[1] + 1e-6
+
+
+def test_window_returns_are_lost_or_come_from_the_windows_depth() -> None:
     rng = np.random.default_rng(0)
     n = 60000
     on = np.zeros(n, bool)
     on[: n // 2] = True
-    extra = window_extra_range(on, np.full(n, 0.2), np.full(n, 1.0, np.float32), rng)
+    extra = window_extra_range(on, np.full(n, 2.0), np.full(n, 1.0, np.float32), rng)
     assert np.all(extra[n // 2:] == 0)
     w = extra[: n // 2]
-    lost = np.isinf(w)
-    assert abs(lost.mean() - WINDOW_LOST) < 0.01
-    recess = np.isclose(w, 0.2)
-    assert abs(recess.mean() - WINDOW_RECESS) < 0.01
-    room = ~lost & ~recess
-    assert 1.7 < float(np.mean(w[room] - 0.2)) < 2.3  # exponential room depth, mean 2 m
-    # at grazing incidence the recess is longer along the ray (cos clipped at 0.2)
+    assert abs(np.isinf(w).mean() - WINDOW_LOST) < 0.01
+    np.testing.assert_allclose(w[np.isfinite(w)], 2.0)
+    # at grazing incidence the depth is longer along the ray (cos clipped at 0.2)
     g = window_extra_range(np.ones(2000, bool), np.full(2000, 0.2), np.full(2000, 0.1, np.float32), rng)
-    assert np.isclose(np.min(g[np.isfinite(g)]), 1.0)
+    np.testing.assert_allclose(g[np.isfinite(g)], 1.0, rtol=1e-6)
+    assert 0 < WINDOW_BLIND + WINDOW_GLASS < 1
 
 
 def test_windows_reach_the_scans_and_can_be_turned_off() -> None:
