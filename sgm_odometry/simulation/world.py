@@ -192,7 +192,7 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
     open_land = (urb <= 0.33) & (value_noise(xy, 240.0, seed, 6) > 0.75)
     wobble = value_noise(xy, 90.0, seed, 2)
     road_half = np.where(urb > 0.62, 3.4, np.where(urb > 0.33, 3.3, 3.0)) + 0.6 * wobble
-    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.47, 0.53)
+    parking_on = value_noise(xy, 110.0, seed, 3) > np.where(urb > 0.62, 0.37, 0.53)
     parking = np.where(parking_on & (urb > 0.33), 2.1, 0.0)
     # city sidewalks 1.3-3.4 m: the facades on the right stand 5-7 m from the sensor, as in KITTI 00 and 07
     narrow = value_noise(xy, 130.0, seed, 8)
