@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pytest
 
 from sgm_odometry.simulation import LidarSimulator, SimSettings, builtin_route, make_route
 from sgm_odometry.simulation.facades import (ROOM_DEPTH_M, WINDOW_BLIND, WINDOW_GLASS, WINDOW_LOST, window_extra_range,
@@ -112,3 +113,23 @@ def test_the_route_keeps_to_the_right_of_the_centreline() -> None:
     assert lead.n_triangles
     c = lead.vertices.reshape(-1, 3)[:, :2].mean(0)
     assert np.min(np.linalg.norm(T[:, :2, 3] - c, axis=1)) < 1.0
+
+
+@pytest.mark.xfail(strict=True, reason="open bug (session 12): the road height is an inverse-distance mix of the "
+                   "nearest centreline samples, so beside steep poses (KITTI 08's first frames) the ground misses the "
+                   "route by up to 1.9 m (0.98 m without the lane offset); fix: interpolate along the arc length")
+def test_the_ground_lies_under_the_route_on_steep_kitti_poses() -> None:
+    from tests.real_data import KITTI_META, require_real
+
+    from sgm_odometry.config import load_config
+    from sgm_odometry.datasets.synthetic import SyntheticDataset
+
+    require_real()
+    cfg = load_config(None)
+    ds = SyntheticDataset(poses_file=KITTI_META / "poses" / "08.txt", frames=60, seed=8, sequence="08",
+                          config=cfg.simulation)
+    T = next(v for v in vars(ds).values() if isinstance(v, LidarSimulator)).route.T_world_lidar
+    road = build_road_network(T, 8, lane_offset_m=1.6)
+    ground_m = T[:, 2, 3] - 1.73
+    err = np.abs(road.ground_height(T[:, :2, 3]) - ground_m)
+    assert float(err.max()) < 0.3
