@@ -48,8 +48,10 @@ def window_mask(p_world: NDArray[np.float64], normal: NDArray[np.float32], insta
     """
     n = np.asarray(normal, dtype=np.float64)
     wall = np.abs(n[:, 2]) < 0.3
-    inst = np.asarray(instance).astype(np.int64)
-    h = [hash01(seed, 60 + k, inst) for k in range(8)]
+    # per building (a frame sees a few dozen), then spread to its hits
+    ids, of_hit = np.unique(np.asarray(instance).astype(np.int64), return_inverse=True)
+    h = [hash01(seed, 60 + k, ids)[of_hit] for k in range(8)]
+    inst = ids[of_hit]
     floor_m = 2.8 + 0.6 * h[0]
     width_m = 0.8 + 0.9 * h[1]
     pitch_m = width_m + 0.6 + 1.6 * h[2]
@@ -61,7 +63,7 @@ def window_mask(p_world: NDArray[np.float64], normal: NDArray[np.float32], insta
     up = p_world[:, 2] + h[7] * floor_m
     u = np.mod(along, pitch_m)
     v = np.mod(up, floor_m)
-    on = wall & (hash01(seed, 68, inst) < WINDOWED_SHARE) & (u < width_m) & (v > sill_m) & (v < sill_m + height_m)
+    on = wall & (hash01(seed, 68, ids) < WINDOWED_SHARE)[of_hit] & (u < width_m) & (v > sill_m) & (v < sill_m + height_m)
     iu = np.floor(along / pitch_m).astype(np.int64)
     iv = np.floor(up / floor_m).astype(np.int64)
     kind = hash01(seed, 69, inst, iu, iv)

@@ -282,20 +282,19 @@ class LidarSimulator:
         glass_v = refl_v < 0
         t, sem_v, inst_v, refl_v, nv = self._through_glass(scene, rays, idx, t, sem_v, inst_v, refl_v, nv, rng)
         mesh_v = glass_v & (sem_v == FENCE)  # returns from a mesh fence (not from what lies behind it)
+        dv = dw[idx]
+        cos_inc = np.abs(nv[:, 0] * dv[:, 0] + nv[:, 1] * dv[:, 1] + nv[:, 2] * dv[:, 2])
         if self.settings.facade_windows:  # recessed windows: lost returns, or returns from the rooms behind
             b = np.flatnonzero(sem_v == BUILDING)
             if b.size:
-                db = dw[idx[b]]
-                pw = rays[idx[b], :3].astype(np.float64) + db.astype(np.float64) * t[b, None]
+                pw = rays[:1, :3].astype(np.float64) + dv[b].astype(np.float64) * t[b, None]  # one origin
                 on, depth = window_mask(pw, nv[b], inst_v[b], self.seed)
-                cos_b = np.abs(nv[b, 0] * db[:, 0] + nv[b, 1] * db[:, 1] + nv[b, 2] * db[:, 2])
-                t[b] += window_extra_range(on, depth, cos_b, rng)
+                t[b] += window_extra_range(on, depth, cos_inc[b], rng)
         ok = np.isfinite(t)
         if not np.all(ok):
-            idx, t, sem_v, inst_v, refl_v, nv, mesh_v = (a[ok] for a in (idx, t, sem_v, inst_v, refl_v, nv, mesh_v))
+            idx, t, sem_v, inst_v, refl_v, cos_inc, mesh_v = (
+                a[ok] for a in (idx, t, sem_v, inst_v, refl_v, cos_inc, mesh_v))
         d_loc = dirs[idx]
-        dv = dw[idx]
-        cos_inc = np.abs(nv[:, 0] * dv[:, 0] + nv[:, 1] * dv[:, 1] + nv[:, 2] * dv[:, 2])
         g = sem_v == GROUND
         if np.any(g):
             pw = T[:3, 3][None, :2] + dw[idx[g], :2].astype(np.float64) * t[g, None]
