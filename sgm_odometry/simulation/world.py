@@ -95,6 +95,25 @@ def value_noise(xy: NDArray[np.float64], scale_m: float, seed: int, layer: int) 
     return a + (b - a) * f[:, 1]
 
 
+def _height_along(tree: cKDTree, xy_m: NDArray[np.float64], s_m: NDArray[np.float64], z_m: NDArray[np.float64],
+                  query_xy_m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Heights [m] at (K,2) points, interpolated along arc length s_m (S,) of samples xy_m (S,2) with heights z_m (S,).
+
+    Each point takes its nearest sample's arc length plus its offset along the local direction of the samples
+    (clipped to the gap to the neighbouring samples).
+    """
+    if xy_m.shape[0] == 1:
+        return np.full(query_xy_m.shape[0], z_m[0])
+    _, i = tree.query(query_xy_m, k=1)
+    nxt = np.minimum(i + 1, xy_m.shape[0] - 1)
+    prv = np.maximum(i - 1, 0)
+    d = xy_m[nxt] - xy_m[prv]
+    d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+    along_m = np.einsum("kd,kd->k", query_xy_m - xy_m[i], d)
+    lo_m, hi_m = s_m[prv] - s_m[i], s_m[nxt] - s_m[i]
+    return np.interp(s_m[i] + np.clip(along_m, lo_m, hi_m), s_m, z_m)
+
+
 # --- the road network ---------------------------------------------------------------------------------
 
 
@@ -108,6 +127,8 @@ class RoadNetwork:
         road_half_m, parking_m, sidewalk_m: (S,) widths [m] of the road half, parking lane, sidewalk.
         open_land: (S,) bool, open country (fields): hardly any objects, so few semantic instances.
         lane_offset_m: the route drives this far right of the centreline (right-hand traffic).
+        height_xy, height_s_m, height_z_m: (R,2) positions, (R,) arc lengths and ground heights [m] of the route's
+            own poses, from which ground_height interpolates (None: the centreline samples); height_tree indexes them.
     """
 
     xy: NDArray[np.float64]
@@ -121,6 +142,10 @@ class RoadNetwork:
     open_land: NDArray[np.bool_]
     tree: cKDTree
     lane_offset_m: float = 0.0
+    height_xy: NDArray[np.float64] | None = None
+    height_s_m: NDArray[np.float64] | None = None
+    height_z_m: NDArray[np.float64] | None = None
+    height_tree: cKDTree | None = None
 
     @property
     def length_m(self) -> float:
@@ -138,13 +163,16 @@ class RoadNetwork:
         return road, park, park + self.sidewalk_m[idx]
 
     def ground_height(self, xy: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Road-surface height [m] at (K,2) points: inverse-distance weighting of the 4 nearest samples."""
-        k = min(4, self.xy.shape[0])
-        d, i = self.tree.query(xy, k=k)
-        if k == 1:
-            return self.z_m[i]
-        w = 1.0 / np.maximum(d, 0.5) ** 2
-        return (self.z_m[i] * w).sum(1) / w.sum(1)
+        """Road-surface height [m] at (K,2) points: the route's ground height at their arc length along it.
+
+        Each point is projected onto the tangent of its nearest ground sample (the route's own poses where the
+        network has them, else the centreline), and the height is interpolated along the arc length there (the
+        along-track offset clipped to the sample gap). Unlike a mix of the nearest samples, this keeps the road
+        under the sensor on steep routes (KITTI 08's first frames climb 7.5 m over 12.8 m).
+        """
+        if self.height_xy is None or self.height_tree is None:
+            return _height_along(self.tree, self.xy, self.s_m, self.z_m, xy)
+        return _height_along(self.height_tree, self.height_xy, self.height_s_m, self.height_z_m, xy)
 
     def at_arclength(self, s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Positions (K,2), heights (K,) and tangents (K,2) at arc lengths s (K,) [m] along the route."""
@@ -173,6 +201,7 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
     s = np.r_[0.0, np.cumsum(step)]
     keep = np.r_[True, step > 1e-6]
     s, p, ground = s[keep], p[keep], ground[keep]
+    route_xy, route_s, route_z = p[:, :2].copy(), s.copy(), ground[:, 2].copy()
     if s[-1] < spacing_m:  # a route that does not move: a short street along the sensor's heading
         h = T_world_lidar[0, :2, 0] / max(np.linalg.norm(T_world_lidar[0, :2, 0]), 1e-9)
         off = np.linspace(-20, 20, 41)[:, None]
@@ -197,7 +226,8 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
     # city sidewalks 1.3-3.4 m: the facades on the right stand 5-7 m from the sensor, as in KITTI 00 and 07
     narrow = value_noise(xy, 130.0, seed, 8)
     sidewalk = np.where(urb > 0.62, 1.3 + 1.6 * narrow + 0.5 * wobble, np.where(urb > 0.33, 2.6 + 0.8 * wobble, 0.0))
-    return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, open_land, cKDTree(xy), float(lane_offset_m))
+    return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, open_land, cKDTree(xy), float(lane_offset_m),
+                       height_xy=route_xy, height_s_m=route_s, height_z_m=route_z, height_tree=cKDTree(route_xy))
 
 
 # --- object layers ------------------------------------------------------------------------------------

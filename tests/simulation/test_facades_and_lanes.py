@@ -115,9 +115,6 @@ def test_the_route_keeps_to_the_right_of_the_centreline() -> None:
     assert np.min(np.linalg.norm(T[:, :2, 3] - c, axis=1)) < 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="open bug (session 12): the road height is an inverse-distance mix of the "
-                   "nearest centreline samples, so beside steep poses (KITTI 08's first frames) the ground misses the "
-                   "route by up to 1.9 m (0.98 m without the lane offset); fix: interpolate along the arc length")
 def test_the_ground_lies_under_the_route_on_steep_kitti_poses() -> None:
     from tests.real_data import KITTI_META, require_real
 
@@ -133,3 +130,6 @@ def test_the_ground_lies_under_the_route_on_steep_kitti_poses() -> None:
     ground_m = T[:, 2, 3] - 1.73
     err = np.abs(road.ground_height(T[:, :2, 3]) - ground_m)
     assert float(err.max()) < 0.3
+    # and the scans see the street: no frame has its sensor under the ground mesh (it did at frames 22 and 24)
+    counts = [ds.scan(i).points.shape[0] for i in range(18, 30)]
+    assert min(counts) > 60000, counts
