@@ -256,6 +256,7 @@ simulation:
   facade_windows: true
   lane_offset_m: 1.6
   dark_returns: true
+  intensity_texture: true
   intensity_floor_power: 0.2
   ray_threads: 0
 training:

@@ -516,6 +516,10 @@ class SimulationConfig(_Strict):
         True, description="some returns read intensity 0, with a per-material probability measured on real scans "
         "(specular car paint: about half)"
     )
+    intensity_texture: bool = Field(
+        True, description="intensity readings vary per return (speckle) and per 1 m patch of a surface, and their class "
+        "medians are calibrated on real scans (simulation/intensity_texture.py); off: one reflectivity per object"
+    )
     intensity_floor_power: float = Field(
         0.2, ge=0.0, description="weak returns (Lambertian received power near this, 1 = reflectivity 0.3 head-on "
         "at detection_range_m) read intensity 0, as far grazing road does on real scans (0: off)"

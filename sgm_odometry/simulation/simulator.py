@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sgm_odometry.simulation.facades import window_extra_range, window_mask
+from sgm_odometry.simulation.intensity_texture import intensity_gain
 from sgm_odometry.simulation.meshes import GROUND, MeshBatch
 from sgm_odometry.simulation.routes import FRAME_DT_S, Route
 from sgm_odometry.simulation.sensor import (
@@ -68,6 +69,7 @@ class SimSettings:
     facade_windows: bool = True
     lane_offset_m: float = 1.6
     dark_returns: bool = True
+    intensity_texture: bool = True
     intensity_floor_power: float = 0.2
     ray_threads: int = 0
 
@@ -318,7 +320,11 @@ class LidarSimulator:
             r = r + self.ring_range_bias_m[ring[idx]]
         xyz = d_loc * r[:, None]
         lambert = received_power(t, refl_v, cos_inc, self.sensor, incidence_exponent=1.0, min_cos=0.0)
-        inten = intensity_from_reflectivity(refl_v, cos_inc, rng,
+        refl_i = refl_v
+        if self.settings.intensity_texture:  # speckle and 1 m patches: real intensity bands are wide
+            pw = T[:3, 3][None, :] + dw[idx].astype(np.float64) * r[:, None].astype(np.float64)
+            refl_i = np.abs(refl_v) * intensity_gain(sem_v, pw, self.seed, rng)
+        inten = intensity_from_reflectivity(refl_i, cos_inc, rng,
                                             dark_prob=_dark_lut()[sem_v] if self.settings.dark_returns else None,
                                             power=lambert, floor_power=self.settings.intensity_floor_power)
         far = r > self.settings.label_max_range_m

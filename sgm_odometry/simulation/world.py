@@ -48,6 +48,7 @@ REFLECTIVITY: dict[int, float] = {
     OTHER_STRUCTURE: 0.35, VEGETATION: 0.34, TRUNK: 0.30, POLE: 0.30, SIGN: 0.75, CAR: 0.24, BICYCLE: 0.35,
     TRUCK: 0.28, OTHER_VEHICLE: 0.24, PERSON: 0.42, OTHER_OBJECT: 0.32,
 }
+SIGN_BACK_REFLECTIVITY = 0.30  # the back and edges of a sign plate
 # probability that a return of the material reads intensity 0 although it is detected (fractions of zero
 # intensities within 20 m on the labelled real SemanticKITTI frames: specular car paint, dark bark, metal poles);
 # see sensor.intensity_from_reflectivity. Moving objects use their static class's value.
@@ -572,6 +573,12 @@ class World:
             face_yaw = p.yaw + np.where(u[:, 3] < 0.5, 0.0, np.pi)
             plate = boxes(np.c_[p.xy, z_t + h - 0.1] + np.c_[np.zeros((m, 2)), np.zeros(m)], np.c_[np.full(m, 0.05), w, hh],
                           face_yaw, SIGN, self._sid(ids), REFLECTIVITY[SIGN] * refl_jit)
+            # only the front face is retroreflective; the back and the edges are painted metal (real sign
+            # intensities: median 0.32, a tail to 0.97)
+            front = np.zeros(12, dtype=bool)
+            front[10:12] = True  # the +x face of the unit box
+            plate.reflectivity = np.where(np.tile(front, m), plate.reflectivity,
+                                          np.float32(SIGN_BACK_REFLECTIVITY)).astype(np.float32)
             return MeshBatch.concat([post, plate])
         if name == "person":
             return people(p.xy, z_t, u, ids, moving=False)
