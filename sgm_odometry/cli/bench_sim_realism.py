@@ -11,8 +11,8 @@ the default semantics config), generation speed, and per class of SURFACE_CLASSE
 (median over points 3-20 m away of the local plane residual: square root of the smallest eigenvalue of the
 covariance of the 12 nearest points [cm]), the range relief along and across the rings (median |second
 difference of the range| of neighbouring pixels in the 64 x 1024 range image, 3-20 m [cm]: a real HDL-64E is
-smooth along a ring and steps between rings, its lasers' own offsets) and the share of points with intensity 0.
-These are what a segmenter trained on the simulator can tell vegetation from walls and fences and cars from
+smooth along a ring and steps between rings, its lasers' own offsets), the share of points with intensity 0 and
+the intensity band (percentiles 10/50/90 of the non-zero intensities: a segmenter leans on them). These are what a segmenter trained on the simulator can tell vegetation from walls and fences and cars from
 the rest by.
 
 Motion: the route's constant-velocity predictability (``evaluation.motion``: median rotation error per frame
@@ -96,8 +96,14 @@ def _rings(points: Any) -> int:
     return int(np.count_nonzero(starts) + 1)
 
 
+#: per-class surface figures: roughness, range relief, zero-intensity share, percentiles of the non-zero intensities
+_SURFACE_KEYS = ("roughness_cm", "relief_along_cm", "relief_across_cm", "zero_intensity", "intensity_q10",
+                 "intensity_q50", "intensity_q90")
+
+
 def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[str, float]]:
-    """Per class of SURFACE_CLASSES: roughness median [cm] (points 3-20 m away, every 5th) and intensity-0 share."""
+    """Per class of SURFACE_CLASSES: roughness median [cm] (points 3-20 m away, every 5th), intensity-0 share and
+    percentiles 10/50/90 of the non-zero intensities."""
     import numpy as np
     from scipy.spatial import cKDTree
 
@@ -125,6 +131,9 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
                      "relief_along_cm": float(np.median(pa)) if pa.size >= 20 else float("nan"),
                      "relief_across_cm": float(np.median(pc)) if pc.size >= 20 else float("nan"),
                      "zero_intensity": float(np.mean(points[m, 3] == 0.0))}
+        lit = points[m, 3][points[m, 3] > 0]  # the intensity band of the non-zero returns (the network's cue)
+        for q in (10, 50, 90):
+            out[name][f"intensity_q{q}"] = float(np.percentile(lit, q)) if lit.size >= 20 else float("nan")
     return out
 
 
@@ -187,7 +196,7 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     s["class_fractions"] = {k: agg([r["class_fractions"].get(k, 0.0) for r in rows]) for k in names}
     surf: dict[str, Any] = {}
     for name in SURFACE_CLASSES:
-        for key in ("roughness_cm", "relief_along_cm", "relief_across_cm", "zero_intensity"):
+        for key in _SURFACE_KEYS:
             vals = [r["surface"][name][key] for r in rows if name in r["surface"] and np.isfinite(r["surface"][name][key])]
             if vals:
                 surf.setdefault(name, {})[key] = agg(vals)
@@ -287,10 +296,11 @@ def run(args: argparse.Namespace) -> int:
           "difference of the range| [cm] along a ring / across rings in the 64 x 1024 range image, 3-20 m; zero: share of "
           "intensity-0 points):")
     label = {"roughness_cm": " roughness", "relief_along_cm": " relief along", "relief_across_cm": " relief across",
-             "zero_intensity": " zero int."}
+             "zero_intensity": " zero int.", "intensity_q10": " int. q10", "intensity_q50": " int. q50",
+             "intensity_q90": " int. q90"}
     for name in SURFACE_CLASSES:
-        for key, fmt in (("roughness_cm", ".2f"), ("relief_along_cm", ".2f"), ("relief_across_cm", ".2f"),
-                         ("zero_intensity", ".2f")):
+        for key in _SURFACE_KEYS:
+            fmt = ".2f"
             print(f"{'  ' + name + label[key]:28s} "
                   f"{cell(real.get('surface', {}).get(name) if real else None, key, fmt):34s} "
                   f"{cell(simu['surface'].get(name), key, fmt):34s}")

@@ -48,3 +48,8 @@ def test_bench_sim_realism_end_to_end(tmp_path: Path) -> None:
     simu = rep["simulated"] if "simulated" in rep else rep["sim"]
     surf = simu["surface"]
     assert any("relief_along_cm" in v for v in surf.values())
+    # the intensity band of each class, in order, inside [0, 1]
+    bands = [v for v in surf.values() if "intensity_q50" in v]
+    assert bands
+    for v in bands:
+        assert 0.0 < v["intensity_q10"]["mean"] <= v["intensity_q50"]["mean"] <= v["intensity_q90"]["mean"] <= 1.0
