@@ -532,11 +532,10 @@ class World:
             low = u[:, 2] < 0.4
             length = 6 + 10 * u[:, 0]
             h = np.where(low, 0.4 + 0.6 * u[:, 1], 1.0 + 0.9 * u[:, 1])
+            thick = np.where(low, 0.12 + 0.2 * u[:, 3], 0.08)
             # most tall ones (80 %) are wire mesh or railings: see-through (negative reflectivity, like glass;
-            # real fences read as rough as hedges along a ring, with many returns from behind them); of the low
-            # ones, 40 % are railings (real 07/000000: a 0.9 m railing with the lawn behind it), the rest walls
-            mesh = u[:, 4] < np.where(low, 0.4, 0.8)
-            thick = np.where(low & ~mesh, 0.12 + 0.2 * u[:, 3], 0.08)
+            # real fences read as rough as hedges along a ring, with many returns from behind them)
+            mesh = ~low & (u[:, 4] < 0.8)
             refl = REFLECTIVITY[FENCE] * refl_jit * np.where(mesh, -1.0, 1.0)
             return boxes(np.c_[p.xy, z_t], np.c_[length, thick, h], p.yaw, FENCE, self._sid(ids), refl)
         if name == "hedge":

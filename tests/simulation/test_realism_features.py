@@ -120,7 +120,7 @@ def test_street_buildings_keep_passages_between_them() -> None:
     assert checked >= 10
 
 
-def test_mesh_fences_let_rays_through_and_low_ones_are_railings_or_walls() -> None:
+def test_mesh_fences_let_rays_through_and_only_tall_fences_are_mesh() -> None:
     import open3d as o3d
 
     mb = MeshBatch.concat([
@@ -142,7 +142,7 @@ def test_mesh_fences_let_rays_through_and_low_ones_are_railings_or_walls() -> No
                                          hit["primitive_normals"].numpy(), np.random.default_rng(0))
     p_fence = 1.0 - (1.0 - MESH_FENCE_RETURN_PROB) ** 2  # a ray crosses the front and the back face of the fence
     assert abs(np.mean(sem == FENCE) - p_fence) < 0.04 and np.all((sem == FENCE) | (sem == BUILDING))
-    # in a world: some fences are mesh (tall wire mesh and low railings), the others solid (low walls among them)
+    # in a world: some fences are mesh, all of them at least 1 m high; the low walls are solid
     layer = next(L for L in LAYERS if L.name == "fence")
     w = World(_straight_street(0.5), 0)
     heights = {True: [], False: []}
@@ -157,4 +157,4 @@ def test_mesh_fences_let_rays_through_and_low_ones_are_railings_or_walls() -> No
                 z = fb.vertices[tri.ravel(), 2]
                 heights[bool(np.all(fb.reflectivity[fb.instance == k] < 0))].append(float(z.max() - z.min()))
     assert len(heights[True]) >= 3 and len(heights[False]) >= 3
-    assert min(heights[True]) < 1.0 and max(heights[True]) > 1.0 and min(heights[False]) < 1.0
+    assert min(heights[True]) >= 1.0 - 1e-3 and min(heights[False]) < 1.0
