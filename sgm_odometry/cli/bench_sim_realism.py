@@ -12,8 +12,8 @@ the default semantics config), generation speed, and per class of SURFACE_CLASSE
 covariance of the 12 nearest points [cm]), the range relief along and across the rings (median |second
 difference of the range| of neighbouring pixels in the 64 x 1024 range image, 3-20 m [cm]: a real HDL-64E is
 smooth along a ring and steps between rings, its lasers' own offsets), the share of points with intensity 0 and
-the intensity band (percentiles 10/50/90 of the non-zero intensities: a segmenter leans on them). These are what a segmenter trained on the simulator can tell vegetation from walls and fences and cars from
-the rest by.
+the intensity band (percentiles 10/50/90 of the non-zero intensities: a segmenter leans on them). These are
+what a segmenter trained on the simulator can tell vegetation from walls and fences and cars from the rest by.
 
 Motion: the route's constant-velocity predictability (``evaluation.motion``: median rotation error per frame
 about roll / pitch / yaw and translation error of the prediction KISS-ICP makes) against KITTI's GT poses
@@ -300,10 +300,9 @@ def run(args: argparse.Namespace) -> int:
              "intensity_q90": " int. q90"}
     for name in SURFACE_CLASSES:
         for key in _SURFACE_KEYS:
-            fmt = ".2f"
             print(f"{'  ' + name + label[key]:28s} "
-                  f"{cell(real.get('surface', {}).get(name) if real else None, key, fmt):34s} "
-                  f"{cell(simu['surface'].get(name), key, fmt):34s}")
+                  f"{cell(real.get('surface', {}).get(name) if real else None, key, '.2f'):34s} "
+                  f"{cell(simu['surface'].get(name), key, '.2f'):34s}")
     if "instances" in simu:
         print("instances per scan (semantics.extract_instances, default config):")
         for name in simu["instances"]:

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from sgm_odometry.simulation.world import (
     BUILDING, CAR, FENCE, OTHER_GROUND, OTHER_STRUCTURE, PARKING, PERSON, POLE, ROAD, SIDEWALK, SIGN, TERRAIN, TRUCK,
-    TRUNK, VEGETATION, hash01,
+    TRUNK, VEGETATION, class_lut, hash01,
 )
 
 #: log-normal sigma of the per-return factor, per raw semantic id (0.15 for other ids)
@@ -53,13 +53,9 @@ _HASH_LAYER = 90
 
 
 @functools.cache
-def _lut(table_name: str) -> NDArray[np.float32]:
-    table, default = {"speckle": (SPECKLE_LOG_SIGMA, 0.15), "patch": (PATCH_LOG_SIGMA, 0.08),
-                      "gain": (INTENSITY_GAIN, 1.0)}[table_name]
-    lut = np.full(1 << 16, default, dtype=np.float32)
-    for k, v in table.items():
-        lut[k] = v
-    return lut
+def _luts() -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+    """Speckle sigma, patch sigma and gain per raw semantic id (65536,) each."""
+    return class_lut(SPECKLE_LOG_SIGMA, 0.15), class_lut(PATCH_LOG_SIGMA, 0.08), class_lut(INTENSITY_GAIN, 1.0)
 
 
 def intensity_gain(semantic_raw: NDArray[np.uint16], points_world_m: NDArray[np.float64], seed: int,
@@ -78,5 +74,6 @@ def intensity_gain(semantic_raw: NDArray[np.uint16], points_world_m: NDArray[np.
     cell = np.floor(points_world_m / PATCH_SIZE_M).astype(np.int64)
     u = hash01(seed, _HASH_LAYER, semantic_raw, cell[:, 0], cell[:, 1], cell[:, 2])
     patch = (u - 0.5) * np.sqrt(12.0)  # unit variance
-    log_gain = _lut("patch")[semantic_raw] * patch + _lut("speckle")[semantic_raw] * rng.standard_normal(n)
-    return (_lut("gain")[semantic_raw] * np.exp(log_gain)).astype(np.float32)
+    speckle_sigma, patch_sigma, gain = _luts()
+    log_gain = patch_sigma[semantic_raw] * patch + speckle_sigma[semantic_raw] * rng.standard_normal(n)
+    return (gain[semantic_raw] * np.exp(log_gain)).astype(np.float32)

@@ -84,6 +84,8 @@ _BOX_F = np.array([
     [0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4],
     [2, 6, 3], [3, 6, 7], [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5],
 ], dtype=np.int64)
+#: (12,) bool, the triangles of a box's +x face (its front along yaw)
+BOX_PLUS_X_FACE = np.all(_BOX_V[_BOX_F][:, :, 0] == 0.5, axis=1)
 
 
 def boxes(bottom_center: NDArray[np.float64], size_lwh: NDArray[np.float64], yaw_rad: NDArray[np.float64],

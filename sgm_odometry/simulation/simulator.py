@@ -43,6 +43,7 @@ from sgm_odometry.simulation.world import (
     VEGETATION,
     World,
     build_road_network,
+    class_lut,
 )
 
 log = logging.getLogger(__name__)
@@ -323,7 +324,7 @@ class LidarSimulator:
         refl_i = refl_v
         if self.settings.intensity_texture:  # speckle and 1 m patches: real intensity bands are wide
             pw = T[:3, 3][None, :] + dw[idx].astype(np.float64) * r[:, None].astype(np.float64)
-            refl_i = np.abs(refl_v) * intensity_gain(sem_v, pw, self.seed, rng)
+            refl_i = refl_v * intensity_gain(sem_v, pw, self.seed, rng)  # the sign still marks glass
         inten = intensity_from_reflectivity(refl_i, cos_inc, rng,
                                             dark_prob=_dark_lut()[sem_v] if self.settings.dark_returns else None,
                                             power=lambert, floor_power=self.settings.intensity_floor_power)
@@ -378,21 +379,13 @@ class LidarSimulator:
         return t, sem, inst, refl, nrm
 
 
-def _class_lut(table: dict[int, float], default: float) -> NDArray[np.float32]:
-    """(65536,) float32 lookup by raw semantic id: ``table``'s values, ``default`` for the other ids."""
-    lut = np.full(1 << 16, default, dtype=np.float32)
-    for k, v in table.items():
-        lut[k] = v
-    return lut
-
-
 @functools.cache
 def _refl_lut() -> NDArray[np.float32]:
     """Reflectivity per raw semantic id (world.REFLECTIVITY; 0.3 for other ids)."""
-    return _class_lut(REFLECTIVITY, 0.3)
+    return class_lut(REFLECTIVITY, 0.3)
 
 
 @functools.cache
 def _dark_lut() -> NDArray[np.float32]:
     """Dark-return probability per raw semantic id (world.DARK_RETURN_PROB; 0 for other ids)."""
-    return _class_lut(DARK_RETURN_PROB, 0.0)
+    return class_lut(DARK_RETURN_PROB, 0.0)

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from sgm_odometry.simulation.meshes import GROUND, MeshBatch, boxes, cylinders, ellipsoids, grid
+from sgm_odometry.simulation.meshes import BOX_PLUS_X_FACE, GROUND, MeshBatch, boxes, cylinders, ellipsoids, grid
 
 log = logging.getLogger(__name__)
 
@@ -94,6 +94,14 @@ def value_noise(xy: NDArray[np.float64], scale_m: float, seed: int, layer: int) 
     a = v00 + (v10 - v00) * f[:, 0]
     b = v01 + (v11 - v01) * f[:, 0]
     return a + (b - a) * f[:, 1]
+
+
+def class_lut(table: dict[int, float], default: float) -> NDArray[np.float32]:
+    """(65536,) float32 lookup by raw semantic id: ``table``'s values, ``default`` for the other ids."""
+    lut = np.full(1 << 16, default, dtype=np.float32)
+    for k, v in table.items():
+        lut[k] = v
+    return lut
 
 
 def _height_along(tree: cKDTree, xy_m: NDArray[np.float64], s_m: NDArray[np.float64], z_m: NDArray[np.float64],
@@ -575,10 +583,8 @@ class World:
                           face_yaw, SIGN, self._sid(ids), REFLECTIVITY[SIGN] * refl_jit)
             # only the front face is retroreflective; the back and the edges are painted metal (real sign
             # intensities: median 0.32, a tail to 0.97)
-            front = np.zeros(12, dtype=bool)
-            front[10:12] = True  # the +x face of the unit box
-            plate.reflectivity = np.where(np.tile(front, m), plate.reflectivity,
-                                          np.float32(SIGN_BACK_REFLECTIVITY)).astype(np.float32)
+            front = np.tile(BOX_PLUS_X_FACE, m)
+            plate.reflectivity = np.where(front, plate.reflectivity, np.float32(SIGN_BACK_REFLECTIVITY)).astype(np.float32)
             return MeshBatch.concat([post, plate])
         if name == "person":
             return people(p.xy, z_t, u, ids, moving=False)
