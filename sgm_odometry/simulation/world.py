@@ -504,11 +504,11 @@ class World:
         z = self.road.ground_height(p.xy)
         z_t = self._terrain_height(p.xy)
         refl_jit = 0.85 + 0.3 * u[:, 7]
-        if name == "parked":
-            u = np.c_[u[:, :4], 0.985 * u[:, 4], u[:, 5:]]  # fewer vans and trucks parked on streets
-            return vehicles(p.xy, z, p.yaw + np.where(u[:, 6] < 0.5, 0.0, np.pi), u, ids, moving=False, refl_jit=refl_jit)
+        if name == "parked":  # in a row along the kerb: a long vehicle takes its neighbours' places
+            k = drop_overlapping(p.xy, vehicle_lengths_m(u, moving=False))
+            return vehicles(p.xy[k], z[k], (p.yaw + np.where(u[:, 6] < 0.5, 0.0, np.pi))[k], u[k], ids[k], moving=False,
+                            refl_jit=refl_jit[k])
         if name == "driveway_car":  # parked on driveways / forecourts beyond the sidewalk, nose to the street
-            u = np.c_[u[:, :4], 0.9 * u[:, 4], u[:, 5:]]  # cars only (u[:, 4] < 0.95)
             return vehicles(p.xy, z_t, p.yaw + np.where(u[:, 6] < 0.5, 0.5, -0.5) * np.pi, u, ids, moving=False,
                             refl_jit=refl_jit)
         if name in ("building_urban", "block", "house", "farm"):
@@ -678,11 +678,10 @@ class World:
         yaw = np.arctan2(tan[:, 1], tan[:, 0]) + np.where(forward, 0.0, np.pi)
         far = np.linalg.norm(pos - ego_xy[None, :2], axis=1) > 5.0
         veh = far & (M["kind"] == 0)
-        u_veh = np.c_[M["u"][:, :4], 0.985 * M["u"][:, 4], M["u"][:, 5:]]  # buses and vans in the next lane: rare
         ped = far & (M["kind"] == 1)
         z_pos = self.road.ground_height(pos)
         parts = [
-            vehicles(pos[veh], z_pos[veh], yaw[veh], u_veh[veh], M["id"][veh].astype(np.uint16), moving=True,
+            vehicles(pos[veh], z_pos[veh], yaw[veh], M["u"][veh], M["id"][veh].astype(np.uint16), moving=True,
                      refl_jit=0.85 + 0.3 * M["u"][veh][:, 7]),
             people(pos[ped], z_pos[ped] + np.where(e_park[ped] > e_road[ped], 0.12, 0.0), M["u"][ped],
                    M["id"][ped].astype(np.uint16), moving=True),
@@ -718,39 +717,105 @@ class World:
                         refl_jit=0.85 + 0.3 * u[:, 7])
 
 
+# shares of the vehicle kinds, drawn from ``u[:, 4]``: SemanticKITTI's car (incl. one-body vans), other-vehicle
+# (buses, caravans, trailers) and truck (a body separate from the cabin: pickups, box trucks, articulated lorries).
+# Trucks and other vehicles are over-represented against real streets so that the segmenter sees enough of them.
+VEHICLE_KIND_EDGES = (0.88, 0.94)
+_VAN, _BUS, _CARAVAN, _PICKUP, _LORRY = 0.15, 0.3, 0.6, 0.35, 0.8  # sub-kind edges on u[:, 5]
+
+
+def vehicle_kinds(u: NDArray[np.float64]) -> NDArray[np.int64]:
+    """(M,) 0 car, 1 other-vehicle, 2 truck from the draws u (M,8)."""
+    return np.digitize(u[:, 4], VEHICLE_KIND_EDGES)
+
+
+def vehicle_lengths_m(u: NDArray[np.float64], moving: bool) -> NDArray[np.float64]:
+    """(M,) overall length [m] of the vehicles ``vehicles`` builds from the draws u (M,8).
+
+    Parked buses and lorries are not built: parked, those draws give minibuses (6.5-8 m) and box trucks.
+    """
+    kind, sub, w = vehicle_kinds(u), u[:, 5], u[:, 0]
+    car = np.where(sub < _VAN, 4.6 + 0.9 * w, 3.9 + 0.8 * w)
+    bus = 10.0 + 2.5 * w if moving else 6.5 + 1.5 * w
+    other = np.where(sub < _BUS, bus, np.where(sub < _CARAVAN, 5.0 + 2.5 * w, 2.2 + 1.2 * w))
+    lorry = (sub >= _LORRY) & moving
+    truck = np.where(sub < _PICKUP, 5.1 + 0.8 * w, np.where(lorry, 10.0 + 3.5 * w, 4.0 + 4.0 * w) + 2.2)
+    return np.choose(kind, [car, other, truck])
+
+
+def drop_overlapping(xy: NDArray[np.float64], length_m: NDArray[np.float64], gap_m: float = 0.4) -> NDArray[np.bool_]:
+    """(M,) keep-mask of vehicles in a row: the longest first, a shorter one is dropped where it would overlap.
+
+    xy (M,2) footprint centres, length_m (M,) overall lengths; two overlap when their centres are closer than
+    half their summed lengths plus ``gap_m``.
+    """
+    keep = np.zeros(xy.shape[0], dtype=bool)
+    for i in np.argsort(-length_m, kind="stable"):
+        k = np.flatnonzero(keep)
+        d = np.linalg.norm(xy[k] - xy[i], axis=1)
+        keep[i] = not np.any(d < 0.5 * (length_m[k] + length_m[i]) + gap_m)
+    return keep
+
+
 def vehicles(xy: NDArray[np.float64], z: NDArray[np.float64], yaw: NDArray[np.float64], u: NDArray[np.float64],
              ids: NDArray[np.uint16], moving: bool, refl_jit: NDArray[np.float64]) -> MeshBatch:
-    """Cars (body + cabin), vans/buses (other-vehicle) and trucks (cab + box), chosen by ``u[:, 4]``."""
+    """M vehicles as boxes, kind by ``u[:, 4]`` (``VEHICLE_KIND_EDGES``), sub-kind by ``u[:, 5]``.
+
+    Labels follow SemanticKITTI: car = cars and vans with one continuous body; other-vehicle = buses, caravans
+    and trailers; truck = pickups, box trucks and lorries (cabin separate from the cargo body). xy (M,2) is the
+    centre of the footprint, z (M,) the ground under it, yaw (M,) rad, u (M,8) uniform draws; lengths from
+    ``vehicle_lengths_m``.
+    """
     m = xy.shape[0]
     if m == 0:
         return MeshBatch.empty()
-    kind = np.where(u[:, 4] < 0.95, 0, np.where(u[:, 4] < 0.98, 1, 2))  # 0 car, 1 other-vehicle, 2 truck
+    kind, sub = vehicle_kinds(u), u[:, 5]
+    L = vehicle_lengths_m(u, moving)
     fwd = np.c_[np.cos(yaw), np.sin(yaw)]
     sem_car, sem_van, sem_truck = (MOVING_CAR, MOVING_OTHER_VEHICLE, MOVING_TRUCK) if moving else (CAR, OTHER_VEHICLE, TRUCK)
+    paint = 0.6 + 0.8 * u[:, 2]  # dark to bright paint of vans, buses and trucks
+    r_car = REFLECTIVITY[CAR] * (0.4 + 1.6 * u[:, 2]) * refl_jit  # dark to bright paint
     parts = []
-    c = kind == 0
+    c = (kind == 0) & (sub >= _VAN)
     if np.any(c):
-        L, W = 3.9 + 0.8 * u[c, 0], 1.7 + 0.2 * u[c, 1]
-        r = REFLECTIVITY[CAR] * (0.4 + 1.6 * u[c, 2]) * refl_jit[c]  # dark to bright paint
-        parts.append(boxes(np.c_[xy[c], z[c] + 0.3], np.c_[L, W, np.full(c.sum(), 0.65)], yaw[c], sem_car, ids[c], r))
-        cab = np.c_[xy[c] - fwd[c] * (0.12 * L)[:, None], z[c] + 0.95]
+        W = 1.7 + 0.2 * u[c, 1]
+        parts.append(boxes(np.c_[xy[c], z[c] + 0.3], np.c_[L[c], W, np.full(c.sum(), 0.65)], yaw[c], sem_car, ids[c],
+                           r_car[c]))
+        cab = np.c_[xy[c] - fwd[c] * (0.12 * L[c])[:, None], z[c] + 0.95]
         # the cabin is mostly glass: negative reflectivity marks surfaces that return only sometimes
-        parts.append(boxes(cab, np.c_[0.52 * L, 0.92 * W, 0.45 + 0.12 * u[c, 3]], yaw[c], sem_car, ids[c], -0.6 * r))
+        parts.append(boxes(cab, np.c_[0.52 * L[c], 0.92 * W, 0.45 + 0.12 * u[c, 3]], yaw[c], sem_car, ids[c],
+                           -0.6 * r_car[c]))
+    c = (kind == 0) & (sub < _VAN)  # one-body vans (SemanticKITTI: car)
+    if np.any(c):
+        parts.append(boxes(np.c_[xy[c], z[c] + 0.3], np.c_[L[c], np.full(c.sum(), 1.95), 1.6 + 0.5 * u[c, 3]], yaw[c],
+                           sem_car, ids[c], r_car[c]))
     v = kind == 1
     if np.any(v):
-        bus = u[v, 5] < 0.3
-        L = np.where(bus, 10.0 + 2.0 * u[v, 0], 4.8 + 0.8 * u[v, 0])
-        H = np.where(bus, 3.0, 2.0 + 0.4 * u[v, 3])
-        parts.append(boxes(np.c_[xy[v], z[v] + 0.3], np.c_[L, np.where(bus, 2.5, 1.95), H], yaw[v], sem_van, ids[v],
-                           REFLECTIVITY[OTHER_VEHICLE] * refl_jit[v]))
-    t = kind == 2
-    if np.any(t):
-        L = 6.0 + 4.0 * u[t, 0]
-        parts.append(boxes(np.c_[xy[t] - fwd[t] * 1.4, z[t] + 0.9], np.c_[L, np.full(t.sum(), 2.5), np.full(t.sum(), 2.8)],
-                           yaw[t], sem_truck, ids[t], REFLECTIVITY[TRUCK] * refl_jit[t]))
-        cab = np.c_[xy[t] + fwd[t] * (0.5 * L + 0.1)[:, None] - fwd[t] * 1.4 + fwd[t] * 1.0, z[t] + 0.4]
-        parts.append(boxes(cab, np.c_[np.full(t.sum(), 2.0), np.full(t.sum(), 2.4), np.full(t.sum(), 2.6)], yaw[t],
-                           sem_truck, ids[t], REFLECTIVITY[TRUCK] * refl_jit[t]))
+        bus, caravan = sub[v] < _BUS, (sub[v] >= _BUS) & (sub[v] < _CARAVAN)
+        W = np.where(bus, 2.5, np.where(caravan, 2.2 + 0.2 * u[v, 1], 1.4 + 0.5 * u[v, 1]))
+        H = np.where(bus, 3.0, np.where(caravan, 2.3 + 0.4 * u[v, 3], 0.35 + 0.55 * u[v, 3]))  # trailers: low
+        clearance = np.where(bus, 0.3, np.where(caravan, 0.35, 0.4))
+        parts.append(boxes(np.c_[xy[v], z[v] + clearance], np.c_[L[v], W, H], yaw[v], sem_van, ids[v],
+                           REFLECTIVITY[OTHER_VEHICLE] * paint[v] * refl_jit[v]))
+    r_t = REFLECTIVITY[TRUCK] * paint * refl_jit
+    p = (kind == 2) & (sub < _PICKUP)  # pickups: cabin in front, an open bed behind
+    if np.any(p):
+        cab_l, bed_l = 0.55 * L[p], 0.42 * L[p]
+        parts.append(boxes(np.c_[xy[p] + fwd[p] * (0.5 * (L[p] - cab_l))[:, None], z[p] + 0.4],
+                           np.c_[cab_l, np.full(p.sum(), 1.9), 1.35 + 0.15 * u[p, 3]], yaw[p], sem_truck, ids[p], r_t[p]))
+        parts.append(boxes(np.c_[xy[p] - fwd[p] * (0.5 * (L[p] - bed_l))[:, None], z[p] + 0.45],
+                           np.c_[bed_l, np.full(p.sum(), 1.9), np.full(p.sum(), 0.55)], yaw[p], sem_truck, ids[p], r_t[p]))
+    b = (kind == 2) & (sub >= _PICKUP)  # box trucks and lorries: a cab and a separate cargo body 0.2 m behind it
+    if np.any(b):
+        cab_l = 2.0
+        body_l = L[b] - cab_l - 0.2
+        H = np.where(body_l > 9.0, 2.7 + 0.3 * u[b, 3], 2.3 + 0.5 * u[b, 3])
+        body_c = xy[b] - fwd[b] * (0.5 * (L[b] - body_l))[:, None]
+        parts.append(boxes(np.c_[body_c, z[b] + 1.0], np.c_[body_l, np.full(b.sum(), 2.5), H], yaw[b], sem_truck, ids[b],
+                           r_t[b]))
+        cab_c = xy[b] + fwd[b] * (0.5 * (L[b] - cab_l))[:, None]
+        parts.append(boxes(np.c_[cab_c, z[b] + 0.45], np.c_[np.full(b.sum(), cab_l), np.full(b.sum(), 2.4),
+                                                            2.3 + 0.4 * u[b, 1]], yaw[b], sem_truck, ids[b], r_t[b]))
     return MeshBatch.concat(parts)
 
 
