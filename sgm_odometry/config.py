@@ -644,6 +644,10 @@ class SegmentationTrainingConfig(_Strict):
     pitch_jitter_deg: float = Field(0.0, ge=0.0, le=10.0, description="x, y, z rotate about y by an angle uniform in [-this, this]")
     roll_jitter_deg: float = Field(0.0, ge=0.0, le=10.0, description="x, y, z rotate about x by an angle uniform in [-this, this]")
     intensity_dropout: float = Field(0.0, ge=0.0, le=1.0, description="probability that a crop's intensities are replaced by their median")
+    ring_intensity_gain: float = Field(
+        0.0, ge=0.0, le=1.0, description="each row's (laser ring's) intensities are scaled by its own log-normal gain, log sigma "
+        "uniform in [0, this] (per-laser intensity calibration)"
+    )
     max_minutes: float = Field(55.0, ge=0.0, description="wall-clock budget of one training run (0: none)")
     threads: int = Field(1, ge=0, description="torch threads while training (0: leave torch's setting)")
 

@@ -12,7 +12,9 @@ the default semantics config), generation speed, and per class of SURFACE_CLASSE
 covariance of the 12 nearest points [cm]), the range relief along and across the rings (median |second
 difference of the range| of neighbouring pixels in the 64 x 1024 range image, 3-20 m [cm]: a real HDL-64E is
 smooth along a ring and steps between rings, its lasers' own offsets), the share of points with intensity 0 and
-the intensity band (percentiles 10/50/90 of the non-zero intensities: a segmenter leans on them). These are
+the intensity band (percentiles 10/50/90 of the non-zero intensities: a segmenter leans on them), and the ring
+intensity step (median |log ratio| of a class's median intensity in adjacent rows of the range image: each real
+laser has its own intensity calibration). These are
 what a segmenter trained on the simulator can tell vegetation from walls and fences and cars from the rest by.
 
 Motion: the route's constant-velocity predictability (``evaluation.motion``: median rotation error per frame
@@ -96,14 +98,15 @@ def _rings(points: Any) -> int:
     return int(np.count_nonzero(starts) + 1)
 
 
-#: per-class surface figures: roughness, range relief, zero-intensity share, percentiles of the non-zero intensities
+#: per-class surface figures: roughness, range relief, zero-intensity share, percentiles of the non-zero intensities,
+#: the intensity step between adjacent rings
 _SURFACE_KEYS = ("roughness_cm", "relief_along_cm", "relief_across_cm", "zero_intensity", "intensity_q10",
-                 "intensity_q50", "intensity_q90")
+                 "intensity_q50", "intensity_q90", "ring_intensity_step")
 
 
 def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[str, float]]:
-    """Per class of SURFACE_CLASSES: roughness median [cm] (points 3-20 m away, every 5th), intensity-0 share and
-    percentiles 10/50/90 of the non-zero intensities."""
+    """Per class of SURFACE_CLASSES: roughness median [cm] (points 3-20 m away, every 5th), intensity-0 share,
+    percentiles 10/50/90 of the non-zero intensities and the ring intensity step (``_ring_intensity_step``)."""
     import numpy as np
     from scipy.spatial import cKDTree
 
@@ -116,7 +119,7 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
         nb = xyz[nn] - xyz[nn].mean(axis=1, keepdims=True)
         ev = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", nb, nb) / 12.0)
         rough[sel] = np.sqrt(np.maximum(ev[:, 0], 0.0)) * 100.0
-    along, across, pix_train = _relief(points, train)
+    along, across, pix_train, pix_intensity = _relief(points, train)
     ids = {v: k for k, v in names.items()}
     out: dict[str, dict[str, float]] = {}
     for name in SURFACE_CLASSES:
@@ -134,13 +137,29 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
         lit = points[m, 3][points[m, 3] > 0]  # the intensity band of the non-zero returns (the network's cue)
         for q in (10, 50, 90):
             out[name][f"intensity_q{q}"] = float(np.percentile(lit, q)) if lit.size >= 20 else float("nan")
+        out[name]["ring_intensity_step"] = _ring_intensity_step(pix_intensity, pix_train == ids[name])
     return out
+
+
+def _ring_intensity_step(intensity: Any, mask: Any, min_pixels: int = 30) -> float:
+    """Median |log ratio| of the median non-zero intensity of one class in adjacent rows of the range image.
+
+    intensity, mask: (H, W); rows with fewer than ``min_pixels`` lit pixels of the class are skipped. Each laser
+    of a real HDL-64E has its own intensity calibration, which shows here as a step between rings (NaN: too few rows).
+    """
+    import numpy as np
+
+    lit = mask & (intensity > 0)
+    med = np.array([np.median(intensity[i][lit[i]]) if lit[i].sum() >= min_pixels else np.nan for i in range(lit.shape[0])])
+    step = np.abs(np.diff(np.log(med)))
+    step = step[np.isfinite(step)]
+    return float(np.median(step)) if step.size >= 3 else float("nan")
 
 
 def _relief(points: Any, train: Any) -> tuple[Any, Any, Any]:
     """Range relief in the 64 x 1024 range image, pixels 3-20 m away: |second difference of the range| [cm]
     along a row (a laser ring: sensor noise and surface texture) and across rows (plus each laser's own offset),
-    NaN where a neighbour is empty or out of range, and the pixel's train class. Each (64, 1024)."""
+    NaN where a neighbour is empty or out of range, the pixel's train class and its intensity. Each (64, 1024)."""
     import numpy as np
 
     from sgm_odometry.segmentation.projection import ProjectionParams, project, project_labels, range_second_difference
@@ -152,7 +171,7 @@ def _relief(points: Any, train: Any) -> tuple[Any, Any, Any]:
     for axis in (-1, -2):
         d2, ok = range_second_difference(r, near, axis)
         relief.append(np.where(ok, np.abs(d2.astype(np.float64)) * 100.0, np.nan))
-    return relief[0], relief[1], project_labels(train, ri, fill=-1)
+    return relief[0], relief[1], project_labels(train, ri, fill=-1), ri.image[4]
 
 
 def _stats(scan: Any, sem_cfg: Any, extract: Any) -> dict[str, Any]:
@@ -273,7 +292,7 @@ def run(args: argparse.Namespace) -> int:
     def cell(s: dict[str, Any] | None, key: str, fmt: str, sub: str | None = None) -> str:
         if s is None:
             return "-"
-        d = s[key] if sub is None else s[key].get(sub)
+        d = s.get(key) if sub is None else s.get(key, {}).get(sub)
         if d is None:
             return "-"
         return f"{d['mean']:{fmt}} [{d['min']:{fmt}}..{d['max']:{fmt}}]"
@@ -297,7 +316,7 @@ def run(args: argparse.Namespace) -> int:
           "intensity-0 points):")
     label = {"roughness_cm": " roughness", "relief_along_cm": " relief along", "relief_across_cm": " relief across",
              "zero_intensity": " zero int.", "intensity_q10": " int. q10", "intensity_q50": " int. q50",
-             "intensity_q90": " int. q90"}
+             "intensity_q90": " int. q90", "ring_intensity_step": " ring int. step"}
     for name in SURFACE_CLASSES:
         for key in _SURFACE_KEYS:
             print(f"{'  ' + name + label[key]:28s} "

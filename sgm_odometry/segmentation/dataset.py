@@ -16,7 +16,11 @@ range bias, sigma uniform in [0, max]), ``ring_dropout`` blanks a fraction unifo
 rows (whole laser rings, as dead or weak beams do), ``height_jitter_m`` shifts z by a uniform offset (sensor
 height), ``pitch_jitter_deg`` / ``roll_jitter_deg`` rotate x, y, z about the y / x axis by a uniform angle
 (mounting tilt); the geometric jitters change the coordinate channels only, not which pixel a point sits in
-(below a degree that is about two rows). ``intensity_dropout`` replaces a crop's intensities by their median
+(below a degree that is about two rows). ``ring_intensity_gain`` multiplies each row's intensities by its own
+log-normal gain (log sigma uniform in [0, max] per crop): each of a real HDL-64E's 64 lasers has its own intensity
+calibration, and real KITTI scans show it as stripes (the median intensity of one class differs between adjacent
+rows by 11-17 % in the log, the same pattern in every scan and sequence; 2-4 % in the simulator, where all lasers
+read alike). ``intensity_dropout`` replaces a crop's intensities by their median
 with that probability (the network must also work without them). With ``intensity_reference`` the image's intensities are
 histogram-matched first (:mod:`~sgm_odometry.segmentation.intensity`), exactly as at inference, and the
 intensity scale / noise act on top of the matched values.
@@ -159,6 +163,7 @@ class AugmentSettings:
     pitch_jitter_deg: float = 0.0
     roll_jitter_deg: float = 0.0
     intensity_dropout: float = 0.0
+    ring_intensity_gain: float = 0.0
 
 
 def _geometric_jitter(img: NDArray[np.float32], rng: np.random.Generator, aug: AugmentSettings) -> None:
@@ -222,6 +227,9 @@ def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.ran
         if aug.intensity_noise > 0:
             inten = inten + rng.normal(0.0, rng.uniform(0.0, aug.intensity_noise), inten.shape).astype(np.float32)
         img[4] = np.where(valid, np.clip(inten, 0.0, 1.0), 0.0)
+    if aug.ring_intensity_gain > 0:  # each laser ring's own intensity calibration
+        gain = np.exp(rng.normal(0.0, rng.uniform(0.0, aug.ring_intensity_gain), (img.shape[1], 1))).astype(np.float32)
+        img[4] = np.clip(img[4] * gain, 0.0, 1.0)
     if aug.intensity_dropout > 0 and rng.random() < aug.intensity_dropout:
         valid = img[0] > 0
         if valid.any():

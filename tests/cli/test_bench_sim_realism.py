@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from sgm_odometry.cli import main
-from sgm_odometry.cli.bench_sim_realism import _relief
+from sgm_odometry.cli.bench_sim_realism import _relief, _ring_intensity_step
 from sgm_odometry.simulation.sensor import HDL64E_ELEVATIONS_DEG
 
 
@@ -28,17 +28,30 @@ def _cylinder_wall(noise_m: float, ring_offset_m: np.ndarray | None = None) -> n
 
 def test_relief_reads_noise_along_rings_and_offsets_across() -> None:
     pts = _cylinder_wall(0.01)
-    along, across, cls = _relief(pts, np.full(len(pts), 13))
+    along, across, cls, _ = _relief(pts, np.full(len(pts), 13))
     a = along[np.isfinite(along)]
     assert a.size > 20000 and np.all(cls[np.isfinite(along)] == 13)
     # |N(0, 1.5 sigma^2)| has median 0.83 sigma; the closest of the 2 points per pixel is kept, which lowers it a bit
     assert 0.5 < np.median(a) < 0.9
-    a2, _, _ = _relief(_cylinder_wall(0.02), np.full(len(pts), 13))
+    a2, _, _, _ = _relief(_cylinder_wall(0.02), np.full(len(pts), 13))
     assert 1.8 < np.nanmedian(a2) / np.median(a) < 2.2  # in proportion to the noise
     offsets = np.random.default_rng(1).normal(0.0, 0.04, 64)
-    along2, across2, _ = _relief(_cylinder_wall(0.01, offsets), np.full(len(pts), 13))
+    along2, across2, _, _ = _relief(_cylinder_wall(0.01, offsets), np.full(len(pts), 13))
     assert abs(np.nanmedian(along2) - np.median(a)) < 0.1  # a ring's own offset does not show along it ...
     assert np.nanmedian(across2) > 2.0 * np.nanmedian(across)  # ... but across the rings
+
+
+def test_ring_intensity_step_reads_each_laser_s_own_gain() -> None:
+    pts = _cylinder_wall(0.01)
+    _, _, cls, inten = _relief(pts, np.full(len(pts), 13))
+    assert _ring_intensity_step(inten, cls == 13) < 1e-6  # every laser reads alike
+    gains = np.exp(np.random.default_rng(2).normal(0.0, 0.15, 64))
+    pts[:, 3] *= np.repeat(gains, 2048)
+    _, _, cls, inten = _relief(pts, np.full(len(pts), 13))
+    step = _ring_intensity_step(inten, cls == 13)
+    # |difference of two N(0, 0.15^2)| has median 0.674 * 0.15 * sqrt(2) = 0.14
+    assert 0.08 < step < 0.22
+    assert np.isnan(_ring_intensity_step(inten, np.zeros_like(cls, dtype=bool)))
 
 
 def test_bench_sim_realism_end_to_end(tmp_path: Path) -> None:

@@ -208,3 +208,23 @@ def test_ring_bias_moves_whole_rows_along_their_rays() -> None:
     np.testing.assert_allclose(out[0], np.linalg.norm(out[1:4], axis=0), rtol=1e-5)  # along the rays
     unit_in, unit_out = img[1:4] / img[0], out[1:4] / out[0]
     np.testing.assert_allclose(unit_out, unit_in, atol=1e-5)
+
+
+def test_ring_intensity_gain_scales_whole_rows_of_intensities() -> None:
+    img = np.zeros((5, 16, 32), np.float32)
+    img[0], img[1], img[3] = 10.0, 10.0, -1.7
+    img[4] = np.random.default_rng(5).uniform(0.1, 0.4, (16, 32))
+    img[:, 2, :8] = 0.0  # empty pixels stay empty
+    lab = np.ones((16, 32), np.int64)
+    aug = AugmentSettings(random_yaw=False, flip_y_prob=0.0, max_dropout=0.0, crop_width=32, ring_intensity_gain=0.2)
+    out, _ = augment(img, lab, np.random.default_rng(4), aug)
+    valid = img[0] > 0
+    ratio = np.where(valid, out[4] / np.where(valid, img[4], 1.0), np.nan)
+    for row in ratio:  # one gain per row
+        np.testing.assert_allclose(row[np.isfinite(row)], np.nanmean(row), rtol=1e-5)
+    assert np.nanstd(np.log(ratio[:, -1])) > 0.01  # rows differ
+    assert np.all(out[4][~valid] == 0) and np.all(out[4] <= 1.0)
+    np.testing.assert_array_equal(out[:4], img[:4])  # geometry untouched
+    off, _ = augment(img, lab, np.random.default_rng(4), AugmentSettings(random_yaw=False, flip_y_prob=0.0, max_dropout=0.0,
+                                                                          crop_width=32))
+    np.testing.assert_array_equal(off, img)
