@@ -72,6 +72,9 @@ class SimSettings:
     dark_returns: bool = True
     intensity_texture: bool = True
     intensity_floor_power: float = 0.2
+    ring_intensity_gain_sigma: float = 0.0
+    guard_rails: bool = False
+    kerb_variety: bool = False
     ray_threads: int = 0
 
     @staticmethod
@@ -162,6 +165,9 @@ class LidarSimulator:
         #: with sigma ``ring_range_bias_sigma_m`` (zeros when it is 0)
         self.ring_range_bias_m = (np.random.default_rng([self.seed, 11]).standard_normal(self.sensor.n_rings)
                                   .astype(np.float32) * np.float32(s.ring_range_bias_sigma_m))
+        # each laser's own intensity calibration: a log-normal gain per ring, fixed per world seed
+        self.ring_intensity_gain = np.exp(np.random.default_rng([self.seed, 12]).standard_normal(self.sensor.n_rings)
+                                          * s.ring_intensity_gain_sigma).astype(np.float32)
         self._road = None
         self._world: World | None = None
         self._scenes: OrderedDict[tuple[int, int], _Scene] = OrderedDict()
@@ -177,7 +183,8 @@ class LidarSimulator:
         if self._world is None:
             s = self.settings
             road = build_road_network(self.route.T_world_lidar, self.seed, self.sensor.mount_height_m,
-                                      lane_offset_m=s.lane_offset_m)
+                                      lane_offset_m=s.lane_offset_m, guard_rails=s.guard_rails,
+                                      kerb_variety=s.kerb_variety)
             self._world = World(road, self.seed, tile_size_m=s.tile_size_m, tile_cache=s.tile_cache,
                                 stuff_instance_ids=s.stuff_instance_ids, moving_objects=s.moving_objects)
             p = self.route.T_world_lidar[:, :2, 3]
@@ -328,6 +335,8 @@ class LidarSimulator:
         inten = intensity_from_reflectivity(refl_i, cos_inc, rng,
                                             dark_prob=_dark_lut()[sem_v] if self.settings.dark_returns else None,
                                             power=lambert, floor_power=self.settings.intensity_floor_power)
+        if self.settings.ring_intensity_gain_sigma > 0:
+            inten = np.minimum(inten * self.ring_intensity_gain[ring[idx]], np.float32(1.0))
         far = r > self.settings.label_max_range_m
         sem_v[far] = 0
         inst_v[far] = 0

@@ -134,6 +134,8 @@ class RoadNetwork:
         xy: (S, 2) positions [m]; z_m: (S,) road surface height [m]; tangent: (S, 2) unit directions;
         s_m: (S,) arc length along the route [m]; urbanity: (S,) in [0, 1];
         road_half_m, parking_m, sidewalk_m: (S,) widths [m] of the road half, parking lane, sidewalk.
+        curb_m: (S,) height [m] of the sidewalk's kerb above the road (None: 0.12 everywhere).
+        guard_rail: (S, 2) bool, a crash barrier at the road edge on the left / right of the street (None: none).
         open_land: (S,) bool, open country (fields): hardly any objects, so few semantic instances.
         lane_offset_m: the route drives this far right of the centreline (right-hand traffic).
         height_xy, height_s_m, height_z_m: (R,2) positions, (R,) arc lengths and ground heights [m] of the route's
@@ -155,6 +157,8 @@ class RoadNetwork:
     height_s_m: NDArray[np.float64] | None = None
     height_z_m: NDArray[np.float64] | None = None
     height_tree: cKDTree | None = None
+    curb_m: NDArray[np.float64] | None = None
+    guard_rail: NDArray[np.bool_] | None = None
 
     @property
     def length_m(self) -> float:
@@ -197,8 +201,13 @@ class RoadNetwork:
 
 
 def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_height_m: float = 1.73,
-                       spacing_m: float = 1.0, lane_offset_m: float = 0.0) -> RoadNetwork:
+                       spacing_m: float = 1.0, lane_offset_m: float = 0.0, guard_rails: bool = False,
+                       kerb_variety: bool = False) -> RoadNetwork:
     """Road centreline from the LiDAR poses (N,4,4) of the whole route (only positions are kept).
+
+    ``guard_rails``: crash barriers along stretches of country roads and suburban streets without parking;
+    ``kerb_variety``: kerbs of 8-16 cm, and sidewalks flush with the road on about a fifth of the streets (off:
+    a 12 cm kerb everywhere).
 
     The centreline runs ``lane_offset_m`` left of the route: the ego vehicle keeps to its (right) lane, so the
     buildings, parked cars and poles on its right are nearer than those on its left, as in real drives.
@@ -235,8 +244,20 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
     # city sidewalks 1.3-3.4 m: the facades on the right stand 5-7 m from the sensor, as in KITTI 00 and 07
     narrow = value_noise(xy, 130.0, seed, 8)
     sidewalk = np.where(urb > 0.62, 1.3 + 1.6 * narrow + 0.5 * wobble, np.where(urb > 0.33, 2.6 + 0.8 * wobble, 0.0))
+    # kerbs 8-16 cm; on about a quarter of the streets the sidewalk is flush with the road (0-3 cm), as on
+    # parts of real KITTI 07, where sidewalks read 0.07 m below to 0.01 m above the road next to them
+    curb = None
+    if kerb_variety:
+        flush = value_noise(xy, 120.0, seed, 41) > 0.65
+        curb = np.where(flush, 0.03 * value_noise(xy, 40.0, seed, 42), 0.08 + 0.08 * value_noise(xy, 70.0, seed, 42))
+    rails = None
+    if guard_rails:  # along country roads and suburban streets without parking, each side on its own stretches
+        zone = (urb <= 0.62) & (parking == 0.0) & ~open_land
+        rails = np.stack([zone & (value_noise(xy, 160.0, seed, 43) > 0.68),
+                          zone & (value_noise(xy + 5000.0, 160.0, seed, 43) > 0.68)], axis=1)
     return RoadNetwork(xy, z, tan, s, urb, road_half, parking, sidewalk, open_land, cKDTree(xy), float(lane_offset_m),
-                       height_xy=route_xy, height_s_m=route_s, height_z_m=route_z, height_tree=cKDTree(route_xy))
+                       height_xy=route_xy, height_s_m=route_s, height_z_m=route_z, height_tree=cKDTree(route_xy),
+                       curb_m=curb, guard_rail=rails)
 
 
 # --- object layers ------------------------------------------------------------------------------------
@@ -425,10 +446,11 @@ class World:
         d, idx = self.road.query(xy)
         _, _, e_side = self.road.edges(idx)
         base = self.road.ground_height(xy)
-        # off the street the land rolls gently (embankments, fields); sidewalks sit on a 12 cm curb
+        # off the street the land rolls gently (embankments, fields); sidewalks sit on the street's kerb
         off = np.clip((d - e_side - 6.0) / 25.0, 0.0, 1.0)
         hills = (value_noise(xy, 60.0, self.seed, 5) - 0.5) * 5.0
-        curb = np.where((d > self.road.road_half_m[idx] + self.road.parking_m[idx]) & (self.road.sidewalk_m[idx] > 0), 0.12, 0.0)
+        kerb = 0.12 if self.road.curb_m is None else self.road.curb_m[idx]
+        curb = np.where((d > self.road.road_half_m[idx] + self.road.parking_m[idx]) & (self.road.sidewalk_m[idx] > 0), kerb, 0.0)
         # and rises away from the streets (valleys, embankments): the view is closed like in real scans
         rise = 5.0 * np.clip((d - e_side - 20.0) / 80.0, 0.0, 1.0)
         # beyond the 50 m label range hills close the horizon (real scans end at ~80 m)
@@ -478,7 +500,11 @@ class World:
         parts: list[MeshBatch] = [grid(x0, y0, T, self.ground_step_m, self._terrain_height)]
         objs: list[tuple[str, Placement]] = [(L.name, place_layer(self.road, L, self.seed, x0, y0, T)) for L in LAYERS]
         n_total = sum(p.xy.shape[0] for _, p in objs)
-        ids = self._instance_ids(ix, iy, n_total)
+        rails = [r for r in self._guard_rails(x0, y0, T) if r.triangles.shape[0]]
+        ids = self._instance_ids(ix, iy, n_total + len(rails))
+        for j, rail in enumerate(rails):  # one instance per side
+            rail.instance[:] = self._sid(ids[n_total + j])
+            parts.append(rail)
         k = 0
         for name, p in objs:
             m = p.xy.shape[0]
@@ -493,6 +519,50 @@ class World:
         gx, gy = np.meshgrid(c, r, indexing="xy")
         raster = self._ground_codes(np.stack([gx.ravel(), gy.ravel()], 1)).reshape(n, n)
         return Tile(ix, iy, mesh, raster, n_total)
+
+    #: crash barrier: a W-beam 0.32 m tall at 0.42-0.74 m on posts every 2 m, 0.5 m beyond the road edge
+    RAIL_OFFSET_M, RAIL_BOTTOM_M, RAIL_BEAM_M, RAIL_POST_M = 0.5, 0.42, 0.32, 0.74
+
+    def _guard_rails(self, x0: float, y0: float, size_m: float) -> tuple[MeshBatch, MeshBatch]:
+        """Crash barriers (SemanticKITTI: fence) of the tile [x0, x0+size)^2, left and right of the street.
+
+        One beam box per pair of consecutive centreline samples where ``road.guard_rail`` holds for both (kept
+        by the tile holding the beam's middle, left out where it would stand on another street of the route),
+        following the street's curves; a post at every second sample.
+        """
+        road = self.road
+        out = []
+        for side, sign in ((0, 1.0), (1, -1.0)):
+            if road.guard_rail is None or road.xy.shape[0] < 2:
+                out.append(MeshBatch.empty())
+                continue
+            normal = np.c_[-road.tangent[:, 1], road.tangent[:, 0]] * sign
+            p = road.xy + normal * (road.road_half_m + self.RAIL_OFFSET_M)[:, None]
+            on = road.guard_rail[:, side]
+            seg = np.flatnonzero(on[:-1] & on[1:])
+            mid = 0.5 * (p[seg] + p[seg + 1])
+            inside = (mid[:, 0] >= x0) & (mid[:, 0] < x0 + size_m) & (mid[:, 1] >= y0) & (mid[:, 1] < y0 + size_m)
+            seg, mid = seg[inside], mid[inside]
+            dq, iq = road.query(mid)  # where another street of the route crosses, the barrier stops at its kerb
+            clear = dq >= road.road_half_m[iq] + 0.3
+            seg, mid = seg[clear], mid[clear]
+            if seg.size == 0:
+                out.append(MeshBatch.empty())
+                continue
+            d = p[seg + 1] - p[seg]
+            length = np.linalg.norm(d, axis=1) + 0.02
+            yaw = np.arctan2(d[:, 1], d[:, 0])
+            z = self._terrain_height(mid)
+            n = seg.size
+            beams = boxes(np.c_[mid, z + self.RAIL_BOTTOM_M], np.c_[length, np.full(n, 0.08), np.full(n, self.RAIL_BEAM_M)],
+                          yaw, FENCE, 0, REFLECTIVITY[FENCE] * 1.2)
+            post = seg[seg % 2 == 0]
+            zp = self._terrain_height(p[post])
+            posts = boxes(np.c_[p[post], zp], np.c_[np.full(post.size, 0.1), np.full(post.size, 0.12),
+                                                      np.full(post.size, self.RAIL_POST_M)], yaw[seg % 2 == 0], FENCE, 0,
+                          REFLECTIVITY[FENCE])
+            out.append(MeshBatch.concat([beams, posts]))
+        return out[0], out[1]
 
     def _sid(self, ids: NDArray[np.uint16]) -> NDArray[np.uint16] | int:
         return ids if self.stuff_instance_ids else 0
