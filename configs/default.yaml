@@ -365,5 +365,6 @@ segmentation:
     roll_jitter_deg: 0.0
     intensity_dropout: 0.0
     ring_intensity_gain: 0.0
+    intensity_field: 0.0
     max_minutes: 55.0
     threads: 1

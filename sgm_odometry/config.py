@@ -660,6 +660,10 @@ class SegmentationTrainingConfig(_Strict):
         0.0, ge=0.0, le=1.0, description="each row's (laser ring's) intensities are scaled by its own log-normal gain, log sigma "
         "uniform in [0, this] (per-laser intensity calibration)"
     )
+    intensity_field: float = Field(
+        0.0, ge=0.0, le=1.0, description="intensities are scaled by a smooth random log-normal field, log sigma uniform in "
+        "[0, this], correlated over 4-48 columns and 1-4 rows (real intensities vary smoothly along a ring)"
+    )
     max_minutes: float = Field(55.0, ge=0.0, description="wall-clock budget of one training run (0: none)")
     threads: int = Field(1, ge=0, description="torch threads while training (0: leave torch's setting)")
 

@@ -20,7 +20,12 @@ height), ``pitch_jitter_deg`` / ``roll_jitter_deg`` rotate x, y, z about the y /
 log-normal gain (log sigma uniform in [0, max] per crop): each of a real HDL-64E's 64 lasers has its own intensity
 calibration, and real KITTI scans show it as stripes (the median intensity of one class differs between adjacent
 rows by 11-17 % in the log, the same pattern in every scan and sequence; 2-4 % in the simulator, where all lasers
-read alike). ``intensity_dropout`` replaces a crop's intensities by their median
+read alike). ``intensity_field`` multiplies the intensities by a smooth random log-normal field (log sigma uniform
+in [0, max], correlated over 4-48 columns along the rows and 1-4 rows across them): real intensities vary smoothly
+along a ring inside one surface (adjacent pixels of a facade correlate by 0.72, of the road by 0.74), the
+simulator's mostly per return (0.24 and 0.07), and a network trained on it reads a smooth intensity change as a
+class boundary (shuffling the real building intensities among the building points raises real building IoU from
+0.56 to 0.86). ``intensity_dropout`` replaces a crop's intensities by their median
 with that probability (the network must also work without them). With ``intensity_reference`` the image's intensities are
 histogram-matched first (:mod:`~sgm_odometry.segmentation.intensity`), exactly as at inference, and the
 intensity scale / noise act on top of the matched values.
@@ -164,6 +169,25 @@ class AugmentSettings:
     roll_jitter_deg: float = 0.0
     intensity_dropout: float = 0.0
     ring_intensity_gain: float = 0.0
+    intensity_field: float = 0.0
+
+
+def smooth_field(shape: tuple[int, int], rows_per_knot: int, cols_per_knot: int, rng: np.random.Generator) -> NDArray[np.float32]:
+    """(H, W) float32 zero-mean, unit-variance-at-the-knots random field, bilinear between knots every
+    ``rows_per_knot`` rows and ``cols_per_knot`` columns (wrapping around in the columns, like the azimuth)."""
+    h, w = shape
+    nr = h // rows_per_knot + 2
+    nc = max(w // cols_per_knot, 1)
+    knots = rng.standard_normal((nr, nc + 1)).astype(np.float32)
+    knots[:, -1] = knots[:, 0]  # the azimuth wraps
+    cpos = np.arange(w, dtype=np.float64) * nc / w
+    c0 = np.floor(cpos).astype(np.int64)
+    fc = (cpos - c0).astype(np.float32)
+    along = knots[:, c0] * (1.0 - fc) + knots[:, c0 + 1] * fc  # (nr, W)
+    rpos = np.arange(h, dtype=np.float64) / rows_per_knot
+    r0 = np.floor(rpos).astype(np.int64)
+    fr = (rpos - r0).astype(np.float32)[:, None]
+    return (along[r0] * (1.0 - fr) + along[r0 + 1] * fr).astype(np.float32)
 
 
 def _geometric_jitter(img: NDArray[np.float32], rng: np.random.Generator, aug: AugmentSettings) -> None:
@@ -230,6 +254,9 @@ def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.ran
     if aug.ring_intensity_gain > 0:  # each laser ring's own intensity calibration
         gain = np.exp(rng.normal(0.0, rng.uniform(0.0, aug.ring_intensity_gain), (img.shape[1], 1))).astype(np.float32)
         img[4] = np.clip(img[4] * gain, 0.0, 1.0)
+    if aug.intensity_field > 0:  # smooth intensity variations inside surfaces, as along real rings
+        field = smooth_field(img.shape[1:], int(rng.integers(1, 5)), int(rng.integers(4, 49)), rng)
+        img[4] = np.clip(img[4] * np.exp(np.float32(rng.uniform(0.0, aug.intensity_field)) * field), 0.0, 1.0)
     if aug.intensity_dropout > 0 and rng.random() < aug.intensity_dropout:
         valid = img[0] > 0
         if valid.any():

@@ -462,7 +462,8 @@ def train_from_config(config: Any, source: Any, out_dir: Path | str, *, resume: 
                                                ring_dropout=tc.ring_dropout, height_jitter_m=tc.height_jitter_m,
                                                pitch_jitter_deg=tc.pitch_jitter_deg, roll_jitter_deg=tc.roll_jitter_deg,
                                                intensity_dropout=tc.intensity_dropout,
-                                               ring_intensity_gain=tc.ring_intensity_gain))
+                                               ring_intensity_gain=tc.ring_intensity_gain,
+                                               intensity_field=tc.intensity_field))
     res = train_segmenter(train, val, out_dir, proj, list(config.semantics.classes), spec, st, resume=resume,
                           extra_metadata={"data": data}, on_epoch=on_epoch,
                           intensity_normalisation=config.segmentation.intensity_normalisation, init_weights=init_weights)

@@ -228,3 +228,30 @@ def test_ring_intensity_gain_scales_whole_rows_of_intensities() -> None:
     off, _ = augment(img, lab, np.random.default_rng(4), AugmentSettings(random_yaw=False, flip_y_prob=0.0, max_dropout=0.0,
                                                                           crop_width=32))
     np.testing.assert_array_equal(off, img)
+
+
+def test_intensity_field_varies_smoothly_along_the_rows() -> None:
+    img = np.zeros((5, 16, 256), np.float32)
+    img[0], img[1], img[3] = 10.0, 10.0, -1.7
+    img[4] = 0.3
+    img[:, 5, :40] = 0.0
+    lab = np.ones((16, 256), np.int64)
+    aug = AugmentSettings(random_yaw=False, flip_y_prob=0.0, max_dropout=0.0, crop_width=256, intensity_field=0.8)
+    out, _ = augment(img, lab, np.random.default_rng(2), aug)
+    valid = img[0] > 0
+    log_gain = np.log(out[4][valid] / 0.3)
+    assert log_gain.std() > 0.02  # the field changes the intensities ...
+    g = np.where(valid, np.log(np.maximum(out[4], 1e-6) / 0.3), np.nan)
+    a, b = g[:, :-1], g[:, 1:]
+    ok = np.isfinite(a) & np.isfinite(b)
+    assert np.corrcoef(a[ok], b[ok])[0, 1] > 0.8  # ... smoothly along a row (unlike per-pixel noise)
+    assert np.all(out[4][~valid] == 0)
+    np.testing.assert_array_equal(out[:4], img[:4])
+
+
+def test_smooth_field_wraps_around_the_azimuth() -> None:
+    from sgm_odometry.segmentation.dataset import smooth_field
+
+    f = smooth_field((8, 64), 2, 8, np.random.default_rng(0))
+    assert f.shape == (8, 64) and f.dtype == np.float32
+    assert np.abs(f[:, -1] - f[:, 0]).max() < np.abs(np.diff(f, axis=1)).max() + 1e-6
