@@ -14,7 +14,8 @@ difference of the range| of neighbouring pixels in the 64 x 1024 range image, 3-
 smooth along a ring and steps between rings, its lasers' own offsets), the share of points with intensity 0 and
 the intensity band (percentiles 10/50/90 of the non-zero intensities: a segmenter leans on them), and the ring
 intensity step (median |log ratio| of a class's median intensity in adjacent rows of the range image: each real
-laser has its own intensity calibration). These are
+laser has its own intensity calibration), and the correlation of the log intensity of neighbouring pixels of a
+class along and across the rings (real intensities vary smoothly along a ring). These are
 what a segmenter trained on the simulator can tell vegetation from walls and fences and cars from the rest by.
 
 Motion: the route's constant-velocity predictability (``evaluation.motion``: median rotation error per frame
@@ -101,7 +102,7 @@ def _rings(points: Any) -> int:
 #: per-class surface figures: roughness, range relief, zero-intensity share, percentiles of the non-zero intensities,
 #: the intensity step between adjacent rings
 _SURFACE_KEYS = ("roughness_cm", "relief_along_cm", "relief_across_cm", "zero_intensity", "intensity_q10",
-                 "intensity_q50", "intensity_q90", "ring_intensity_step")
+                 "intensity_q50", "intensity_q90", "ring_intensity_step", "intensity_corr_along", "intensity_corr_across")
 
 
 def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[str, float]]:
@@ -138,7 +139,28 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
         for q in (10, 50, 90):
             out[name][f"intensity_q{q}"] = float(np.percentile(lit, q)) if lit.size >= 20 else float("nan")
         out[name]["ring_intensity_step"] = _ring_intensity_step(pix_intensity, pix_train == ids[name])
+        for key, axis in (("intensity_corr_along", -1), ("intensity_corr_across", -2)):
+            out[name][key] = _intensity_correlation(pix_intensity, pix_train == ids[name], axis)
     return out
+
+
+def _intensity_correlation(intensity: Any, mask: Any, axis: int, min_pairs: int = 200) -> float:
+    """Correlation of the log intensity of neighbouring pixels of one class (both lit) along ``axis`` of the range
+    image (-1: along a ring, -2: across rings); intensity, mask (H, W); NaN below ``min_pairs`` pairs.
+
+    Real HDL-64E intensities vary smoothly along a ring inside one surface (facades and roads about 0.7); a
+    simulator whose variation is per return reads near 0.
+    """
+    import numpy as np
+
+    lit = mask & (intensity > 0)
+    log_i = np.where(lit, np.log(np.maximum(intensity, 1e-6)), 0.0)
+    a, b = (log_i[:, :-1], log_i[:, 1:]) if axis == -1 else (log_i[:-1], log_i[1:])
+    la, lb = (lit[:, :-1], lit[:, 1:]) if axis == -1 else (lit[:-1], lit[1:])
+    ok = la & lb
+    if ok.sum() < min_pairs:
+        return float("nan")
+    return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
 def _ring_intensity_step(intensity: Any, mask: Any, min_pixels: int = 30) -> float:
@@ -316,7 +338,8 @@ def run(args: argparse.Namespace) -> int:
           "intensity-0 points):")
     label = {"roughness_cm": " roughness", "relief_along_cm": " relief along", "relief_across_cm": " relief across",
              "zero_intensity": " zero int.", "intensity_q10": " int. q10", "intensity_q50": " int. q50",
-             "intensity_q90": " int. q90", "ring_intensity_step": " ring int. step"}
+             "intensity_q90": " int. q90", "ring_intensity_step": " ring int. step",
+             "intensity_corr_along": " int. corr along", "intensity_corr_across": " int. corr across"}
     for name in SURFACE_CLASSES:
         for key in _SURFACE_KEYS:
             print(f"{'  ' + name + label[key]:28s} "

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from sgm_odometry.cli import main
-from sgm_odometry.cli.bench_sim_realism import _relief, _ring_intensity_step
+from sgm_odometry.cli.bench_sim_realism import _intensity_correlation, _relief, _ring_intensity_step
 from sgm_odometry.simulation.sensor import HDL64E_ELEVATIONS_DEG
 
 
@@ -52,6 +52,17 @@ def test_ring_intensity_step_reads_each_laser_s_own_gain() -> None:
     # |difference of two N(0, 0.15^2)| has median 0.674 * 0.15 * sqrt(2) = 0.14
     assert 0.08 < step < 0.22
     assert np.isnan(_ring_intensity_step(inten, np.zeros_like(cls, dtype=bool)))
+
+
+def test_intensity_correlation_tells_smooth_rings_from_per_return_noise() -> None:
+    rng = np.random.default_rng(0)
+    mask = np.ones((16, 512), bool)
+    noise = np.exp(rng.normal(0.0, 0.3, (16, 512))) * 0.3
+    smooth = np.exp(np.repeat(rng.normal(0.0, 0.3, (16, 32)), 16, axis=1)) * 0.3
+    assert abs(_intensity_correlation(noise, mask, -1)) < 0.1
+    assert _intensity_correlation(smooth, mask, -1) > 0.8
+    assert abs(_intensity_correlation(smooth, mask, -2)) < 0.2  # rows drawn apart
+    assert np.isnan(_intensity_correlation(smooth, np.zeros_like(mask), -1))
 
 
 def test_bench_sim_realism_end_to_end(tmp_path: Path) -> None:
