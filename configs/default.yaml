@@ -258,9 +258,9 @@ simulation:
   dark_returns: true
   intensity_texture: true
   intensity_floor_power: 0.2
-  ring_intensity_gain_sigma: 0.0
-  guard_rails: false
-  kerb_variety: false
+  ring_intensity_gain_sigma: 0.08
+  guard_rails: true
+  kerb_variety: true
   ray_threads: 0
 training:
   seed: 0

@@ -525,15 +525,15 @@ class SimulationConfig(_Strict):
         "at detection_range_m) read intensity 0, as far grazing road does on real scans (0: off)"
     )
     ring_intensity_gain_sigma: float = Field(
-        0.0, ge=0.0, le=1.0, description="each laser's own intensity calibration: a log-normal gain per ring with this "
+        0.08, ge=0.0, le=1.0, description="each laser's own intensity calibration: a log-normal gain per ring with this "
         "log sigma, fixed per world seed (real HDL-64E: ~0.08, bench sim-realism's ring intensity step; 0: off)"
     )
     guard_rails: bool = Field(
-        False, description="crash barriers (fence) at the road edge along stretches of country roads and suburban "
+        True, description="crash barriers (fence) at the road edge along stretches of country roads and suburban "
         "streets without parking"
     )
     kerb_variety: bool = Field(
-        False, description="kerbs of 8-16 cm and sidewalks flush with the road on about a fifth of the streets (off: a "
+        True, description="kerbs of 8-16 cm and sidewalks flush with the road on about a fifth of the streets (off: a "
         "12 cm kerb everywhere)"
     )
     ray_threads: int = Field(0, ge=0, description="ray-casting threads (0: all cores)")

@@ -72,9 +72,9 @@ class SimSettings:
     dark_returns: bool = True
     intensity_texture: bool = True
     intensity_floor_power: float = 0.2
-    ring_intensity_gain_sigma: float = 0.0
-    guard_rails: bool = False
-    kerb_variety: bool = False
+    ring_intensity_gain_sigma: float = 0.08
+    guard_rails: bool = True
+    kerb_variety: bool = True
     ray_threads: int = 0
 
     @staticmethod

@@ -1,4 +1,4 @@
-"""Simulator switches of session 14: crash barriers, kerb variety, per-laser intensity gains (all off by default)."""
+"""Simulator switches of session 14: crash barriers, kerb variety, per-laser intensity gains (on by default)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.simulation import LidarSimulator, SimSettings, builtin_route, make_route
 from sgm_odometry.simulation.world import FENCE, World, build_road_network
 
-FAST = SimSettings(neighbourhood_tiles=1, tile_cache=16)
+FAST = SimSettings(neighbourhood_tiles=1, tile_cache=16, guard_rails=False, ring_intensity_gain_sigma=0.0)
 
 
 def _road(**kw):  # type: ignore[no-untyped-def]
@@ -19,6 +19,7 @@ def _road(**kw):  # type: ignore[no-untyped-def]
 
 
 def test_switches_off_keep_the_road_network_as_before() -> None:
+    assert SimSettings().guard_rails and SimSettings().kerb_variety and SimSettings().ring_intensity_gain_sigma > 0
     road = _road()
     assert road.curb_m is None and road.guard_rail is None
 
