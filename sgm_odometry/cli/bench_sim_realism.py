@@ -100,14 +100,15 @@ def _rings(points: Any) -> int:
 
 
 #: per-class surface figures: roughness, range relief, zero-intensity share, percentiles of the non-zero intensities,
-#: the intensity step between adjacent rings
+#: the intensity step between adjacent rings, the intensity correlation of neighbouring pixels along / across rings
 _SURFACE_KEYS = ("roughness_cm", "relief_along_cm", "relief_across_cm", "zero_intensity", "intensity_q10",
                  "intensity_q50", "intensity_q90", "ring_intensity_step", "intensity_corr_along", "intensity_corr_across")
 
 
 def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[str, float]]:
     """Per class of SURFACE_CLASSES: roughness median [cm] (points 3-20 m away, every 5th), intensity-0 share,
-    percentiles 10/50/90 of the non-zero intensities and the ring intensity step (``_ring_intensity_step``)."""
+    percentiles 10/50/90 of the non-zero intensities, the ring intensity step (``_ring_intensity_step``) and the
+    intensity correlation along / across the rings (``_intensity_correlation``)."""
     import numpy as np
     from scipy.spatial import cKDTree
 
@@ -129,7 +130,8 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
             continue
         rv = rough[m]
         rv = rv[np.isfinite(rv)]
-        pa, pc = along[pix_train == ids[name]], across[pix_train == ids[name]]
+        pix = pix_train == ids[name]
+        pa, pc = along[pix], across[pix]
         pa, pc = pa[np.isfinite(pa)], pc[np.isfinite(pc)]
         out[name] = {"roughness_cm": float(np.median(rv)) if rv.size >= 20 else float("nan"),
                      "relief_along_cm": float(np.median(pa)) if pa.size >= 20 else float("nan"),
@@ -138,9 +140,9 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
         lit = points[m, 3][points[m, 3] > 0]  # the intensity band of the non-zero returns (the network's cue)
         for q in (10, 50, 90):
             out[name][f"intensity_q{q}"] = float(np.percentile(lit, q)) if lit.size >= 20 else float("nan")
-        out[name]["ring_intensity_step"] = _ring_intensity_step(pix_intensity, pix_train == ids[name])
+        out[name]["ring_intensity_step"] = _ring_intensity_step(pix_intensity, pix)
         for key, axis in (("intensity_corr_along", -1), ("intensity_corr_across", -2)):
-            out[name][key] = _intensity_correlation(pix_intensity, pix_train == ids[name], axis)
+            out[name][key] = _intensity_correlation(pix_intensity, pix, axis)
     return out
 
 

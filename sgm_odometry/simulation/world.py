@@ -244,7 +244,7 @@ def build_road_network(T_world_lidar: NDArray[np.float64], seed: int, mount_heig
     # city sidewalks 1.3-3.4 m: the facades on the right stand 5-7 m from the sensor, as in KITTI 00 and 07
     narrow = value_noise(xy, 130.0, seed, 8)
     sidewalk = np.where(urb > 0.62, 1.3 + 1.6 * narrow + 0.5 * wobble, np.where(urb > 0.33, 2.6 + 0.8 * wobble, 0.0))
-    # kerbs 8-16 cm; on about a quarter of the streets the sidewalk is flush with the road (0-3 cm), as on
+    # kerbs 8-16 cm; on about a fifth of the streets the sidewalk is flush with the road (0-3 cm), as on
     # parts of real KITTI 07, where sidewalks read 0.07 m below to 0.01 m above the road next to them
     curb = None
     if kerb_variety:
@@ -424,6 +424,7 @@ class World:
         self.moving_objects = moving_objects
         self._tiles: OrderedDict[tuple[int, int], Tile] = OrderedDict()
         self._movers: dict[int, dict[str, NDArray[np.float64]]] = {}
+        self._rail_lines = self._rail_polylines()
 
     # -- tiles ---------------------------------------------------------------------------------------
 
@@ -500,7 +501,7 @@ class World:
         parts: list[MeshBatch] = [grid(x0, y0, T, self.ground_step_m, self._terrain_height)]
         objs: list[tuple[str, Placement]] = [(L.name, place_layer(self.road, L, self.seed, x0, y0, T)) for L in LAYERS]
         n_total = sum(p.xy.shape[0] for _, p in objs)
-        rails = [r for r in self._guard_rails(x0, y0, T) if r.triangles.shape[0]]
+        rails = self._guard_rails(x0, y0, T)
         ids = self._instance_ids(ix, iy, n_total + len(rails))
         for j, rail in enumerate(rails):  # one instance per side
             rail.instance[:] = self._sid(ids[n_total + j])
@@ -523,8 +524,22 @@ class World:
     #: crash barrier: a W-beam 0.32 m tall at 0.42-0.74 m on posts every 2 m, 0.5 m beyond the road edge
     RAIL_OFFSET_M, RAIL_BOTTOM_M, RAIL_BEAM_M, RAIL_POST_M = 0.5, 0.42, 0.32, 0.74
 
-    def _guard_rails(self, x0: float, y0: float, size_m: float) -> tuple[MeshBatch, MeshBatch]:
-        """Crash barriers (SemanticKITTI: fence) of the tile [x0, x0+size)^2, left and right of the street.
+    def _rail_polylines(self) -> list[tuple[NDArray[np.float64], NDArray[np.int64]]]:
+        """Per side of the street (left, right) with a barrier anywhere: the barrier line (S,2) beside every
+        centreline sample and the indices (K,) of the samples that start a beam (both ends on a barrier stretch)."""
+        road = self.road
+        if road.guard_rail is None or road.xy.shape[0] < 2:
+            return []
+        lines = []
+        for side, sign in ((0, 1.0), (1, -1.0)):
+            normal = np.c_[-road.tangent[:, 1], road.tangent[:, 0]] * sign
+            p = road.xy + normal * (road.road_half_m + self.RAIL_OFFSET_M)[:, None]
+            on = road.guard_rail[:, side]
+            lines.append((p, np.flatnonzero(on[:-1] & on[1:])))
+        return lines
+
+    def _guard_rails(self, x0: float, y0: float, size_m: float) -> list[MeshBatch]:
+        """Crash barriers (SemanticKITTI: fence) of the tile [x0, x0+size)^2, one mesh per side that has any.
 
         One beam box per pair of consecutive centreline samples where ``road.guard_rail`` holds for both (kept
         by the tile holding the beam's middle, left out where it would stand on another street of the route),
@@ -532,14 +547,7 @@ class World:
         """
         road = self.road
         out = []
-        for side, sign in ((0, 1.0), (1, -1.0)):
-            if road.guard_rail is None or road.xy.shape[0] < 2:
-                out.append(MeshBatch.empty())
-                continue
-            normal = np.c_[-road.tangent[:, 1], road.tangent[:, 0]] * sign
-            p = road.xy + normal * (road.road_half_m + self.RAIL_OFFSET_M)[:, None]
-            on = road.guard_rail[:, side]
-            seg = np.flatnonzero(on[:-1] & on[1:])
+        for p, seg in self._rail_lines:
             mid = 0.5 * (p[seg] + p[seg + 1])
             inside = (mid[:, 0] >= x0) & (mid[:, 0] < x0 + size_m) & (mid[:, 1] >= y0) & (mid[:, 1] < y0 + size_m)
             seg, mid = seg[inside], mid[inside]
@@ -547,7 +555,6 @@ class World:
             clear = dq >= road.road_half_m[iq] + 0.3
             seg, mid = seg[clear], mid[clear]
             if seg.size == 0:
-                out.append(MeshBatch.empty())
                 continue
             d = p[seg + 1] - p[seg]
             length = np.linalg.norm(d, axis=1) + 0.02
@@ -556,13 +563,14 @@ class World:
             n = seg.size
             beams = boxes(np.c_[mid, z + self.RAIL_BOTTOM_M], np.c_[length, np.full(n, 0.08), np.full(n, self.RAIL_BEAM_M)],
                           yaw, FENCE, 0, REFLECTIVITY[FENCE] * 1.2)
-            post = seg[seg % 2 == 0]
+            even = seg % 2 == 0
+            post = seg[even]
             zp = self._terrain_height(p[post])
             posts = boxes(np.c_[p[post], zp], np.c_[np.full(post.size, 0.1), np.full(post.size, 0.12),
-                                                      np.full(post.size, self.RAIL_POST_M)], yaw[seg % 2 == 0], FENCE, 0,
+                                                      np.full(post.size, self.RAIL_POST_M)], yaw[even], FENCE, 0,
                           REFLECTIVITY[FENCE])
             out.append(MeshBatch.concat([beams, posts]))
-        return out[0], out[1]
+        return out
 
     def _sid(self, ids: NDArray[np.uint16]) -> NDArray[np.uint16] | int:
         return ids if self.stuff_instance_ids else 0
