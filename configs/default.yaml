@@ -259,6 +259,9 @@ simulation:
   intensity_texture: true
   intensity_floor_power: 0.2
   ring_intensity_gain_sigma: 0.08
+  smooth_intensity_texture: true
+  weak_laser_share: 0.08
+  laser_intensity_drift_sigma: 0.15
   guard_rails: true
   kerb_variety: true
   ray_threads: 0

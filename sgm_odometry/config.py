@@ -528,6 +528,20 @@ class SimulationConfig(_Strict):
         0.08, ge=0.0, le=1.0, description="each laser's own intensity calibration: a log-normal gain per ring with this "
         "log sigma, fixed per world seed (real HDL-64E: ~0.08, bench sim-realism's ring intensity step; 0: off)"
     )
+    smooth_intensity_texture: bool = Field(
+        True, description="the intensity texture is a smooth field fixed in the world with little per-return speckle "
+        "on smooth surfaces, as real intensities vary smoothly along a ring (bench sim-realism's int. corr along), and "
+        "each laser's gain acts before the reading is quantised; off: 1 m patches and more speckle (session 14)"
+    )
+    weak_laser_share: float = Field(
+        0.08, ge=0.0, le=1.0, description="share of the lasers whose intensity reads 0.3-0.6 of the others', chosen "
+        "per world seed (real HDL-64E: about 5 of the 64 rows are this dark; 0: off)"
+    )
+    laser_intensity_drift_sigma: float = Field(
+        0.15, ge=0.0, le=1.0, description="each laser's intensity gain drifts smoothly over a sweep (log-normal with "
+        "this sigma, a new draw every 4 deg of azimuth and every frame): real neighbours across rings correlate less "
+        "than neighbours along a ring (0: off)"
+    )
     guard_rails: bool = Field(
         True, description="crash barriers (fence) at the road edge along stretches of country roads and suburban "
         "streets without parking"

@@ -16,6 +16,16 @@ Two multiplicative factors widen the bands, each log-normal with median 1 (the c
 - per-patch texture (``PATCH_LOG_SIGMA``): a value hashed from the 1 m cell of the hit in world coordinates,
   fixed over time, so one facade shows brighter and darker panels in every scan.
 
+With ``smooth=True`` (``simulation.smooth_intensity_texture``, session 15) the patch texture is a smooth field
+fixed in the world (3-D value noise, :func:`smooth_field`, at a scale per class) instead of 1 m cells, and most of
+the spread sits in it rather than in the per-return speckle (``SMOOTH_LOG_SIGMA``, ``SMOOTH_SCALE_M``,
+``SMOOTH_SPECKLE_LOG_SIGMA``). Real intensities vary smoothly along a ring inside one surface: the log intensity of
+neighbouring pixels along a ring correlates 0.74 / 0.70 / 0.68 / 0.68 on road / sidewalk / building / car (bench
+sim-realism), and after each row's mean is taken out the correlation of road and facade pixels 8 columns
+(2.8 deg) apart is still 0.37 / 0.45; the session-14 simulator, whose spread was per return, read 0.16 / 0.21 /
+0.27 / 0.54 and 0.03 / 0.05, the smooth model reads 0.74 / 0.70 / 0.69 / 0.64 (12 demo scans). Rough surfaces (vegetation, terrain, fences) keep most of their spread per return,
+as on real scans (0.33-0.42 along a ring).
+
 ``INTENSITY_GAIN`` calibrates the class medians of the intensity reading (not the reflectivity used for
 detection): grazing ground reads darker through the incidence term, and simulated road, sidewalk, terrain and
 fence medians were 15-25 % below the real ones (road 0.22 vs 0.25-0.29, terrain 0.28 vs 0.34), which made
@@ -51,6 +61,117 @@ INTENSITY_GAIN: dict[int, float] = {
 PATCH_SIZE_M = 1.0
 _HASH_LAYER = 90
 
+#: smooth model: log-normal sigma of the world-fixed field, per raw semantic id (0.12 for other ids)
+SMOOTH_LOG_SIGMA: dict[int, float] = {
+    ROAD: 0.22, PARKING: 0.22, SIDEWALK: 0.10, OTHER_GROUND: 0.10, TERRAIN: 0.08, BUILDING: 0.25, FENCE: 0.14,
+    OTHER_STRUCTURE: 0.18, VEGETATION: 0.16, TRUNK: 0.2, POLE: 0.12, SIGN: 0.03, CAR: 0.62, TRUCK: 0.4, PERSON: 0.1,
+}
+#: smooth model: correlation length of the field [m], per raw semantic id (0.5 m for other ids)
+SMOOTH_SCALE_M: dict[int, float] = {
+    ROAD: 1.5, PARKING: 1.5, SIDEWALK: 1.2, OTHER_GROUND: 1.2, TERRAIN: 1.0, BUILDING: 4.0, FENCE: 3.0,
+    OTHER_STRUCTURE: 2.0, VEGETATION: 2.5, TRUNK: 1.0, POLE: 0.5, CAR: 0.2, TRUCK: 0.3, PERSON: 0.3,
+}
+#: smooth model: log-normal sigma of the per-return factor, per raw semantic id (0.12 for other ids)
+SMOOTH_SPECKLE_LOG_SIGMA: dict[int, float] = {
+    ROAD: 0.22, PARKING: 0.22, SIDEWALK: 0.16, OTHER_GROUND: 0.16, TERRAIN: 0.26, BUILDING: 0.17, FENCE: 0.24,
+    OTHER_STRUCTURE: 0.18, VEGETATION: 0.24, TRUNK: 0.18, POLE: 0.2, SIGN: 0.05, CAR: 0.14, TRUCK: 0.15, PERSON: 0.15,
+}
+#: smooth model: sigma of the additive noise of a reading (the session-14 model: 0.05)
+SMOOTH_READING_NOISE = 0.02
+#: standard deviation of :func:`smooth_field` before normalisation (two octaves of trilinear value noise with
+#: smoothstep weights over uniform lattice values of unit variance; measured on 10^6 random points)
+_FIELD_SD = 0.6403
+_SMOOTH_LAYER = 91
+#: lattice step of a laser's gain drift over a sweep [deg] (real facades: the along-ring correlation of the log
+#: intensity, less each row's mean, falls from 0.65 at 0.35 deg to 0.45 at 2.8 deg)
+LASER_DRIFT_STEP_DEG = 4.0
+
+
+@functools.cache
+def _smooth_luts() -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+    """Field sigma, field scale [m] and speckle sigma of the smooth model per raw semantic id (65536,) each."""
+    return (class_lut(SMOOTH_LOG_SIGMA, 0.12), class_lut(SMOOTH_SCALE_M, 0.5),
+            class_lut(SMOOTH_SPECKLE_LOG_SIGMA, 0.12))
+
+
+def _hash_start(seed: int, layer: int) -> np.uint64:
+    """``world.hash01``'s start value for (seed, layer)."""
+    with np.errstate(over="ignore"):
+        return np.uint64(0x9E3779B97F4A7C15) * np.uint64((seed * 1000003 + layer * 7919 + 12345) & 0xFFFFFFFF)
+
+
+def _value_noise3_numpy(g: NDArray[np.float64], key: NDArray[np.integer], seed: int, layer: int) -> NDArray[np.float64]:
+    """(N,) trilinear value noise with smoothstep weights over lattice values of unit variance and zero mean at
+    (N, 3) lattice coordinates ``g``, one independent lattice per ``key`` (N,). The reference of the compiled
+    ``_texture_kernel.value_noise3``."""
+    i = np.floor(g).astype(np.int64)
+    f = g - i
+    f = f * f * (3.0 - 2.0 * f)
+    out = np.zeros(g.shape[0])
+    for dx in (0, 1):
+        wx = f[:, 0] if dx else 1.0 - f[:, 0]
+        for dy in (0, 1):
+            wy = f[:, 1] if dy else 1.0 - f[:, 1]
+            for dz in (0, 1):
+                wz = f[:, 2] if dz else 1.0 - f[:, 2]
+                u = hash01(seed, layer, key, i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz)
+                out += wx * wy * wz * (u - 0.5)
+    return out * np.sqrt(12.0)
+
+
+def _value_noise3(g: NDArray[np.float64], key: NDArray[np.integer], seed: int, layer: int) -> NDArray[np.float64]:
+    """The compiled :func:`_value_noise3_numpy`."""
+    from sgm_odometry.simulation._texture_kernel import value_noise3
+
+    return value_noise3(np.ascontiguousarray(g, dtype=np.float64), np.ascontiguousarray(key, dtype=np.int64),
+                        _hash_start(seed, layer))
+
+
+def smooth_field(points_world_m: NDArray[np.float64], scale_m: NDArray[np.floating], key: NDArray[np.integer],
+                 seed: int) -> NDArray[np.float64]:
+    """(N,) a smooth random field of about unit variance fixed in the world: value noise at ``scale_m`` plus a
+    weaker octave at a quarter of it, an independent field per ``key`` (a class id).
+
+    Args:
+        points_world_m: (N, 3) points in the world frame [m].
+        scale_m: (N,) correlation length at each point [m].
+        key: (N,) integer key of the field (points of another key see another field).
+        seed: world seed.
+    """
+    g = points_world_m / np.asarray(scale_m, dtype=np.float64)[:, None]
+    coarse = _value_noise3(g, key, seed, _SMOOTH_LAYER)
+    fine = _value_noise3(g * 4.0 + 0.5, key, seed, _SMOOTH_LAYER + 1)
+    return (0.85 * coarse + 0.5268 * fine) / _FIELD_SD  # weights: 0.85^2 + 0.5268^2 = 1
+
+
+def laser_drift_gain(ring: NDArray[np.integer], azimuth_deg: NDArray[np.floating], n_rings: int, log_sigma: float,
+                     rng: np.random.Generator, step_deg: float = LASER_DRIFT_STEP_DEG) -> NDArray[np.float32]:
+    """(N,) each laser's slowly drifting gain over one sweep: per ring, a log-normal factor that varies smoothly
+    with azimuth (value noise with a lattice every ``step_deg``, periodic over 360 deg), new in every frame.
+
+    Real intensities of one facade correlate 0.68 between neighbours along a ring but 0.37 between neighbours
+    across rings, 7 cm apart on the wall (bench sim-realism, int. corr along / across): part of the variation
+    belongs to the laser, not to the surface. Row medians average it out, so the ring intensity step stays.
+
+    Args:
+        ring: (N,) laser index of each return (0 .. n_rings - 1).
+        azimuth_deg: (N,) azimuth of each return [deg], any range.
+        n_rings: number of lasers.
+        log_sigma: log-normal sigma of the factor.
+        rng: the frame's generator.
+        step_deg: lattice step [deg].
+    """
+    k = max(int(round(360.0 / step_deg)), 2)
+    lattice = rng.standard_normal((n_rings, k))
+    g = np.mod(np.asarray(azimuth_deg, dtype=np.float64), 360.0) * (k / 360.0)
+    i = np.floor(g).astype(np.int64)
+    f = g - i
+    f = f * f * (3.0 - 2.0 * f)
+    ring = np.asarray(ring, dtype=np.int64)
+    v = lattice[ring, i % k] * (1.0 - f) + lattice[ring, (i + 1) % k] * f
+    v /= np.sqrt((1.0 - f) ** 2 + f ** 2)  # unit variance at every azimuth (the weights sum to 1, not their squares)
+    return np.exp(log_sigma * v).astype(np.float32)
+
 
 @functools.cache
 def _luts() -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
@@ -59,7 +180,7 @@ def _luts() -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float3
 
 
 def intensity_gain(semantic_raw: NDArray[np.uint16], points_world_m: NDArray[np.float64], seed: int,
-                   rng: np.random.Generator) -> NDArray[np.float32]:
+                   rng: np.random.Generator, smooth: bool = False) -> NDArray[np.float32]:
     """(N,) multipliers of the intensity reading of N returns: class gain x patch texture x speckle.
 
     Args:
@@ -67,10 +188,16 @@ def intensity_gain(semantic_raw: NDArray[np.uint16], points_world_m: NDArray[np.
         points_world_m: (N, 3) hit points in the world frame [m] (the patch texture is fixed in the world).
         seed: world seed (the texture differs per world).
         rng: the frame's generator (speckle differs per return and frame).
+        smooth: the smooth model (a smooth field, little speckle) instead of 1 m cells and more speckle.
     """
     n = semantic_raw.shape[0]
     if n == 0:
         return np.ones(0, dtype=np.float32)
+    if smooth:
+        field_sigma, scale_m, speckle = _smooth_luts()
+        field = smooth_field(points_world_m, scale_m[semantic_raw], semantic_raw, seed)
+        log_gain = field_sigma[semantic_raw] * field + speckle[semantic_raw] * rng.standard_normal(n)
+        return (_luts()[2][semantic_raw] * np.exp(log_gain)).astype(np.float32)
     cell = np.floor(points_world_m / PATCH_SIZE_M).astype(np.int64)
     u = hash01(seed, _HASH_LAYER, semantic_raw, cell[:, 0], cell[:, 1], cell[:, 2])
     patch = (u - 0.5) * np.sqrt(12.0)  # unit variance

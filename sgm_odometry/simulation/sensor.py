@@ -155,6 +155,7 @@ def detection_mask(
 def intensity_from_reflectivity(
     reflectivity: NDArray[np.float32], cos_incidence: NDArray[np.float32], rng: np.random.Generator,
     dark_prob: NDArray[np.float32] | None = None, power: NDArray[np.float32] | None = None, floor_power: float = 0.0,
+    noise_sigma: float = 0.05,
 ) -> NDArray[np.float32]:
     """KITTI-like intensity in [0, 1], quantised to 0.01: material reflectivity, mild incidence falloff, noise.
 
@@ -167,6 +168,8 @@ def intensity_from_reflectivity(
     - ``power`` (N,) with ``floor_power`` > 0: weak returns read 0 with probability
       ``1 / (1 + (power / floor_power)^4)`` (Lambertian received power, ``received_power(...,
       incidence_exponent=1, min_cos=0)``, below the intensity floor: far, grazing road).
+
+    ``noise_sigma`` is the sigma of the additive noise of a reading.
     """
     n = reflectivity.shape[0]
     reflectivity = np.abs(reflectivity)
@@ -174,7 +177,7 @@ def intensity_from_reflectivity(
     if dark_prob is not None:
         dp = np.clip(np.asarray(dark_prob, dtype=np.float32), 0.0, 0.95)
         dark = rng.random(n, dtype=np.float32) < dp
-    noise = rng.standard_normal(n, dtype=np.float32) * np.float32(0.05)
+    noise = rng.standard_normal(n, dtype=np.float32) * np.float32(noise_sigma)
     val = reflectivity * (np.float32(0.85) + np.float32(0.25) * np.clip(cos_incidence, 0.0, 1.0)) + noise
     if power is not None and floor_power > 0:
         ratio = np.maximum(np.asarray(power, dtype=np.float32), np.float32(1e-6)) / np.float32(floor_power)

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sgm_odometry.simulation.facades import window_extra_range, window_mask
-from sgm_odometry.simulation.intensity_texture import intensity_gain
+from sgm_odometry.simulation.intensity_texture import SMOOTH_READING_NOISE, intensity_gain, laser_drift_gain
 from sgm_odometry.simulation.meshes import GROUND, MeshBatch
 from sgm_odometry.simulation.routes import FRAME_DT_S, Route
 from sgm_odometry.simulation.sensor import (
@@ -73,6 +73,9 @@ class SimSettings:
     intensity_texture: bool = True
     intensity_floor_power: float = 0.2
     ring_intensity_gain_sigma: float = 0.08
+    smooth_intensity_texture: bool = True
+    weak_laser_share: float = 0.08
+    laser_intensity_drift_sigma: float = 0.15
     guard_rails: bool = True
     kerb_variety: bool = True
     ray_threads: int = 0
@@ -168,6 +171,10 @@ class LidarSimulator:
         # each laser's own intensity calibration: a log-normal gain per ring, fixed per world seed
         self.ring_intensity_gain = np.exp(np.random.default_rng([self.seed, 12]).standard_normal(self.sensor.n_rings)
                                           * s.ring_intensity_gain_sigma).astype(np.float32)
+        if s.weak_laser_share > 0:  # a few weak channels read 0.3-0.6 of the others (real HDL-64E: ~5 of 64 rows)
+            wrng = np.random.default_rng([self.seed, 13])
+            weak = wrng.random(self.sensor.n_rings) < s.weak_laser_share
+            self.ring_intensity_gain[weak] *= wrng.uniform(0.3, 0.6, int(weak.sum())).astype(np.float32)
         self._road = None
         self._world: World | None = None
         self._scenes: OrderedDict[tuple[int, int], _Scene] = OrderedDict()
@@ -329,14 +336,23 @@ class LidarSimulator:
         xyz = d_loc * r[:, None]
         lambert = received_power(t, refl_v, cos_inc, self.sensor, incidence_exponent=1.0, min_cos=0.0)
         refl_i = refl_v
-        if self.settings.intensity_texture:  # speckle and 1 m patches: real intensity bands are wide
+        smooth = self.settings.smooth_intensity_texture
+        if self.settings.intensity_texture:  # texture and speckle: real intensity bands are wide
             pw = T[:3, 3][None, :] + dw[idx].astype(np.float64) * r[:, None].astype(np.float64)
-            refl_i = refl_v * intensity_gain(sem_v, pw, self.seed, rng)  # the sign still marks glass
+            refl_i = refl_v * intensity_gain(sem_v, pw, self.seed, rng, smooth=smooth)  # the sign still marks glass
+        ring_gain = self.ring_intensity_gain[ring[idx]]
+        if self.settings.laser_intensity_drift_sigma > 0:  # each laser's gain drifts over the sweep
+            ring_gain = ring_gain * laser_drift_gain(ring[idx], column[idx] * (360.0 / self.sensor.n_columns),
+                                                     self.sensor.n_rings, self.settings.laser_intensity_drift_sigma, rng)
+        if smooth:  # the laser's gain acts on the received power, before the reading is quantised
+            refl_i, lambert = refl_i * ring_gain, lambert * ring_gain
         inten = intensity_from_reflectivity(refl_i, cos_inc, rng,
                                             dark_prob=_dark_lut()[sem_v] if self.settings.dark_returns else None,
-                                            power=lambert, floor_power=self.settings.intensity_floor_power)
-        if self.settings.ring_intensity_gain_sigma > 0:
-            inten = np.minimum(inten * self.ring_intensity_gain[ring[idx]], np.float32(1.0))
+                                            power=lambert, floor_power=self.settings.intensity_floor_power,
+                                            noise_sigma=SMOOTH_READING_NOISE if smooth else 0.05)
+        if not smooth and (self.settings.ring_intensity_gain_sigma > 0 or self.settings.weak_laser_share > 0
+                           or self.settings.laser_intensity_drift_sigma > 0):
+            inten = np.minimum(inten * ring_gain, np.float32(1.0))
         far = r > self.settings.label_max_range_m
         sem_v[far] = 0
         inst_v[far] = 0

@@ -11,7 +11,8 @@ from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.simulation import LidarSimulator, SimSettings, builtin_route, make_route
 from sgm_odometry.simulation.world import FENCE, World, build_road_network
 
-FAST = SimSettings(neighbourhood_tiles=1, tile_cache=16, guard_rails=False, ring_intensity_gain_sigma=0.0)
+FAST = SimSettings(neighbourhood_tiles=1, tile_cache=16, guard_rails=False, ring_intensity_gain_sigma=0.0,
+                   weak_laser_share=0.0, laser_intensity_drift_sigma=0.0)
 
 
 def _road(**kw):  # type: ignore[no-untyped-def]
