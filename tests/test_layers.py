@@ -10,7 +10,8 @@ OWNERS = {
     "torch": ("sgm_odometry/matching", "sgm_odometry/segmentation"),
     "rerun": ("sgm_odometry/viz",),
     "gtsam": ("graph_backend",),
-    "numba": ("sgm_odometry/semantics", "sgm_odometry/registration/_planar_kernels.py", "sgm_odometry/numba_threads.py"),
+    "numba": ("sgm_odometry/semantics", "sgm_odometry/registration/_planar_kernels.py", "sgm_odometry/numba_threads.py",
+              "sgm_odometry/simulation/_texture_kernel.py"),
 }
 
 

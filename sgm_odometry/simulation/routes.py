@@ -192,10 +192,74 @@ def _rpy_to_matrix(roll: NDArray[np.float64], pitch: NDArray[np.float64], yaw: N
     return R
 
 
-def route_from_pose_file(path: Path | str, calib: Calib | None = None) -> Route:
+def level_revisits(T_world_lidar: NDArray[np.float64], radius_m: float = 5.0, min_gap_m: float = 100.0,
+                   smooth_weight: float = 300.0, mount_height_m: float = 1.73) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The poses with their heights corrected so that where the route passes the same place twice, both passes
+    stand on the same ground; and the (N,) corrections [m].
+
+    KITTI's GPS/INS poses drift in height between passes of one place: 09 ends 3.5 m above its start, 08 passes
+    its first streets again 6.6 m off, 02 4.6 m, 00 1.7 m. The simulated world has one ground height per place
+    (the road network interpolates the heights of the route's own poses), so on a later pass the road around the
+    car stood up to metres above or below it: in held-out scan 09/1590, 70 000 road points within 4 m of the
+    sensor at its own height. Here the height drift is spread along the route like a pose graph spreads a loop
+    closure: minimise the mismatch of ground heights between frames of different passes that are closer than
+    ``radius_m`` in the plane (more than ``min_gap_m`` apart along the route, the other pass's height taken along
+    its own slope) plus ``smooth_weight`` times the squared slope of the correction integrated along the route
+    (so it spreads over the kilometres between the passes, not over a few frames); the first frame anchors it.
+    A route without revisits comes back unchanged. Rotations are kept (the corrections change by millimetres
+    per frame).
+
+    Args:
+        T_world_lidar: (N, 4, 4) poses, z up.
+        radius_m: planar distance [m] under which two frames of different passes see the same ground.
+        min_gap_m: frames closer than this along the route [m] are one pass (a stop at a light is not a revisit).
+        smooth_weight: weight of the correction's squared slope [per m of route] against the squared height
+            mismatches [m^2] of the pairs.
+        mount_height_m: sensor height above the ground [m].
+    """
+    from scipy.sparse import coo_matrix, vstack
+    from scipy.sparse.linalg import spsolve
+    from scipy.spatial import cKDTree
+
+    n = T_world_lidar.shape[0]
+    ground = T_world_lidar[:, :3, 3] - mount_height_m * T_world_lidar[:, :3, 2]
+    none = (T_world_lidar.copy(), np.zeros(n))
+    ds = np.linalg.norm(np.diff(ground[:, :2], axis=0), axis=1)
+    s_m = np.concatenate([[0.0], np.cumsum(ds)])
+    pairs = cKDTree(ground[:, :2]).query_pairs(radius_m, output_type="ndarray") if n > 1 else np.zeros((0, 2), int)
+    if pairs.size:
+        pairs = pairs[np.abs(s_m[pairs[:, 1]] - s_m[pairs[:, 0]]) > min_gap_m]  # another pass, not a stop
+    if pairs.size == 0:
+        return none
+    i, j = pairs[:, 0], pairs[:, 1]
+    # the other pass's ground at frame i's place: frame j's height plus its slope times the along-track offset
+    nxt, prv = np.minimum(j + 1, n - 1), np.maximum(j - 1, 0)
+    step = ground[nxt] - ground[prv]
+    run = np.linalg.norm(step[:, :2], axis=1)
+    slope = np.where(run > 0.05, step[:, 2] / np.maximum(run, 0.05), 0.0)
+    along = np.einsum("kd,kd->k", ground[i, :2] - ground[j, :2], step[:, :2]) / np.maximum(run, 0.05)
+    target = ground[j, 2] + slope * along - ground[i, 2]  # c_i - c_j should be this
+    m = len(i)
+    pair_a = coo_matrix((np.tile([1.0, -1.0], m), (np.repeat(np.arange(m), 2), np.c_[i, j].ravel())), shape=(m, n))
+    # the correction's slope [m per m of route], weighted by each step's length (a stop adds nothing)
+    k = np.arange(n - 1)
+    w = np.sqrt(smooth_weight / np.maximum(ds, 0.05))
+    smooth = coo_matrix((np.c_[-w, w].ravel(), (np.repeat(k, 2), np.c_[k, k + 1].ravel())), shape=(n - 1, n))
+    anchor = coo_matrix(([1.0], ([0], [0])), shape=(1, n))
+    a = vstack([pair_a, smooth, anchor]).tocsc()
+    b = np.concatenate([target, np.zeros(n - 1), [0.0]])
+    c = spsolve((a.T @ a).tocsc(), a.T @ b)
+    out = T_world_lidar.copy()
+    out[:, 2, 3] += c
+    return out, c
+
+
+def route_from_pose_file(path: Path | str, calib: Calib | None = None, level: bool = True) -> Route:
     """A route following a KITTI pose file (camera-frame ``T_world_cam``, 12 columns, one line per frame).
 
-    ``calib`` gives Tr (default: KITTI seq 00's). Raises PoseFileError for malformed files.
+    ``calib`` gives Tr (default: KITTI seq 00's). With ``level`` the heights are corrected where the route
+    passes one place twice (:func:`level_revisits`; the simulated scans' poses are then these, not the file's).
+    Raises PoseFileError for malformed files.
     """
     from sgm_odometry.io.poses import read_kitti_poses
 
@@ -206,7 +270,10 @@ def route_from_pose_file(path: Path | str, calib: Calib | None = None) -> Route:
     if traj.metadata.get("format") != "kitti12":
         raise SimulationError(f"{path}: 13-column pose files (with frame gaps) cannot be driven; use a 12-column file")
     calib = calib or kitti00_calib()
-    return Route(name=path.stem, T_world_lidar=calib.lidar_poses_from_camera(traj.poses), calib=calib)
+    T = calib.lidar_poses_from_camera(traj.poses)
+    if level:
+        T = level_revisits(T)[0]
+    return Route(name=path.stem, T_world_lidar=T, calib=calib)
 
 
 def truncate(route: Route, n_frames: int) -> Route:
