@@ -22,9 +22,9 @@ the spread sits in it rather than in the per-return speckle (``SMOOTH_LOG_SIGMA`
 ``SMOOTH_SPECKLE_LOG_SIGMA``). Real intensities vary smoothly along a ring inside one surface: the log intensity of
 neighbouring pixels along a ring correlates 0.74 / 0.70 / 0.68 / 0.68 on road / sidewalk / building / car (bench
 sim-realism), and after each row's mean is taken out the correlation of road and facade pixels 8 columns
-(2.8 deg) apart is still 0.37 / 0.45; the session-14 simulator, whose spread was per return, read 0.16 / 0.21 /
-0.27 / 0.54 and 0.03 / 0.05, the smooth model reads 0.74 / 0.70 / 0.69 / 0.64 (12 demo scans). Rough surfaces (vegetation, terrain, fences) keep most of their spread per return,
-as on real scans (0.33-0.42 along a ring).
+(2.8 deg) apart is still 0.37 / 0.45. The session-14 simulator, whose spread was per return, read 0.16 / 0.21 /
+0.27 / 0.54 and 0.03 / 0.05; the smooth model reads 0.74 / 0.70 / 0.69 / 0.64 (12 demo scans). Rough surfaces
+(vegetation, terrain, fences) keep most of their spread per return, as on real scans (0.33-0.42 along a ring).
 
 ``INTENSITY_GAIN`` calibrates the class medians of the intensity reading (not the reflectivity used for
 detection): grazing ground reads darker through the incidence term, and simulated road, sidewalk, terrain and
@@ -41,7 +41,7 @@ from numpy.typing import NDArray
 
 from sgm_odometry.simulation.world import (
     BUILDING, CAR, FENCE, OTHER_GROUND, OTHER_STRUCTURE, PARKING, PERSON, POLE, ROAD, SIDEWALK, SIGN, TERRAIN, TRUCK,
-    TRUNK, VEGETATION, class_lut, hash01,
+    TRUNK, VEGETATION, class_lut, hash01, hash_start,
 )
 
 #: log-normal sigma of the per-return factor, per raw semantic id (0.15 for other ids)
@@ -94,12 +94,6 @@ def _smooth_luts() -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np
             class_lut(SMOOTH_SPECKLE_LOG_SIGMA, 0.12))
 
 
-def _hash_start(seed: int, layer: int) -> np.uint64:
-    """``world.hash01``'s start value for (seed, layer)."""
-    with np.errstate(over="ignore"):
-        return np.uint64(0x9E3779B97F4A7C15) * np.uint64((seed * 1000003 + layer * 7919 + 12345) & 0xFFFFFFFF)
-
-
 def _value_noise3_numpy(g: NDArray[np.float64], key: NDArray[np.integer], seed: int, layer: int) -> NDArray[np.float64]:
     """(N,) trilinear value noise with smoothstep weights over lattice values of unit variance and zero mean at
     (N, 3) lattice coordinates ``g``, one independent lattice per ``key`` (N,). The reference of the compiled
@@ -124,7 +118,7 @@ def _value_noise3(g: NDArray[np.float64], key: NDArray[np.integer], seed: int, l
     from sgm_odometry.simulation._texture_kernel import value_noise3
 
     return value_noise3(np.ascontiguousarray(g, dtype=np.float64), np.ascontiguousarray(key, dtype=np.int64),
-                        _hash_start(seed, layer))
+                        hash_start(seed, layer))
 
 
 def smooth_field(points_world_m: NDArray[np.float64], scale_m: NDArray[np.floating], key: NDArray[np.integer],

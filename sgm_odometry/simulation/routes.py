@@ -206,8 +206,9 @@ def level_revisits(T_world_lidar: NDArray[np.float64], radius_m: float = 5.0, mi
     ``radius_m`` in the plane (more than ``min_gap_m`` apart along the route, the other pass's height taken along
     its own slope) plus ``smooth_weight`` times the squared slope of the correction integrated along the route
     (so it spreads over the kilometres between the passes, not over a few frames); the first frame anchors it.
-    A route without revisits comes back unchanged. Rotations are kept (the corrections change by millimetres
-    per frame).
+    A route without revisits comes back unchanged. Rotations are kept: on KITTI 00-10 the correction changes by
+    at most 3.5 cm per frame (about a metre of route), except over the first 100 frames of 08 (up to 14 cm),
+    whose poses climb 7.5 m over 12.8 m.
 
     Args:
         T_world_lidar: (N, 4, 4) poses, z up.

@@ -68,10 +68,16 @@ MOVING_ID_BASE = 40000
 # --- deterministic hashing and noise ------------------------------------------------------------------
 
 
+def hash_start(seed: int, layer: int) -> np.uint64:
+    """The start value of :func:`hash01`'s mixing for (seed, layer) (the compiled texture kernel starts there too)."""
+    with np.errstate(over="ignore"):
+        return np.uint64(0x9E3779B97F4A7C15) * np.uint64((seed * 1000003 + layer * 7919 + 12345) & 0xFFFFFFFF)
+
+
 def hash01(seed: int, layer: int, *keys: NDArray[np.integer]) -> NDArray[np.float64]:
     """Uniform [0,1) numbers from integer keys (broadcast), a pure function of (seed, layer, keys)."""
     with np.errstate(over="ignore"):
-        h = np.uint64(0x9E3779B97F4A7C15) * np.uint64((seed * 1000003 + layer * 7919 + 12345) & 0xFFFFFFFF)
+        h = hash_start(seed, layer)
         for k in keys:
             h = h ^ (np.asarray(k).astype(np.int64).astype(np.uint64) + np.uint64(0x632BE59BD9B4E019))
             h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
