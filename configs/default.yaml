@@ -262,6 +262,7 @@ simulation:
   smooth_intensity_texture: true
   weak_laser_share: 0.08
   laser_intensity_drift_sigma: 0.15
+  dark_return_patches: false
   guard_rails: true
   kerb_variety: true
   ray_threads: 0

@@ -542,6 +542,11 @@ class SimulationConfig(_Strict):
         "this sigma, a new draw every 4 deg of azimuth and every frame): real neighbours across rings correlate less "
         "than neighbours along a ring (0: off)"
     )
+    dark_return_patches: bool = Field(
+        False, description="dark returns (intensity 0) come in patches of about 0.3 m on a surface, as on real car "
+        "paint, instead of one coin per return; the share per material stays (bench sim-realism's zero after zero; "
+        "off by default until a segmenter is trained with it)"
+    )
     guard_rails: bool = Field(
         True, description="crash barriers (fence) at the road edge along stretches of country roads and suburban "
         "streets without parking"

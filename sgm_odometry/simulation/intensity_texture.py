@@ -85,6 +85,9 @@ _SMOOTH_LAYER = 91
 #: lattice step of a laser's gain drift over a sweep [deg] (real facades: the along-ring correlation of the log
 #: intensity, less each row's mean, falls from 0.65 at 0.35 deg to 0.45 at 2.8 deg)
 LASER_DRIFT_STEP_DEG = 4.0
+#: correlation length [m] and field share of the clustered dark returns (``simulation.dark_return_patches``)
+DARK_PATCH_SCALE_M = 0.3
+DARK_PATCH_COHERENCE = 0.9
 
 
 @functools.cache
@@ -136,6 +139,23 @@ def smooth_field(points_world_m: NDArray[np.float64], scale_m: NDArray[np.floati
     coarse = _value_noise3(g, key, seed, _SMOOTH_LAYER)
     fine = _value_noise3(g * 4.0 + 0.5, key, seed, _SMOOTH_LAYER + 1)
     return (0.85 * coarse + 0.5268 * fine) / _FIELD_SD  # weights: 0.85^2 + 0.5268^2 = 1
+
+
+def clustered_uniform(semantic_raw: NDArray[np.uint16], points_world_m: NDArray[np.float64], seed: int,
+                      rng: np.random.Generator, scale_m: float = DARK_PATCH_SCALE_M,
+                      coherence: float = DARK_PATCH_COHERENCE, layer: int = 0) -> NDArray[np.float32]:
+    """(N,) numbers uniform in [0, 1) that are alike for returns close together on one surface: the normal CDF of
+    ``coherence`` x a smooth world-fixed field (:func:`smooth_field`, ``scale_m``, one per class) plus
+    ``sqrt(1 - coherence^2)`` x per-return noise. Thresholded at a class's dark-return probability they keep
+    that share of dark returns but put them in patches, as on real car paint (P(0) 0.53, and 0.87 next to a 0).
+    ``layer`` picks an independent set of fields (one per cause of dark returns).
+    """
+    from scipy.special import ndtr
+
+    n = semantic_raw.shape[0]
+    field = smooth_field(points_world_m, np.full(n, scale_m), semantic_raw.astype(np.int64) + ((1 + layer) << 16), seed)
+    z = coherence * field + np.sqrt(1.0 - coherence ** 2) * rng.standard_normal(n)
+    return np.minimum(ndtr(z), np.nextafter(1.0, 0.0)).astype(np.float32)
 
 
 def laser_drift_gain(ring: NDArray[np.integer], azimuth_deg: NDArray[np.floating], n_rings: int, log_sigma: float,

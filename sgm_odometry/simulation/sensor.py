@@ -155,7 +155,7 @@ def detection_mask(
 def intensity_from_reflectivity(
     reflectivity: NDArray[np.float32], cos_incidence: NDArray[np.float32], rng: np.random.Generator,
     dark_prob: NDArray[np.float32] | None = None, power: NDArray[np.float32] | None = None, floor_power: float = 0.0,
-    noise_sigma: float = 0.05,
+    noise_sigma: float = 0.05, dark_u: NDArray[np.float32] | None = None, floor_u: NDArray[np.float32] | None = None,
 ) -> NDArray[np.float32]:
     """KITTI-like intensity in [0, 1], quantised to 0.01: material reflectivity, mild incidence falloff, noise.
 
@@ -169,19 +169,23 @@ def intensity_from_reflectivity(
       ``1 / (1 + (power / floor_power)^4)`` (Lambertian received power, ``received_power(...,
       incidence_exponent=1, min_cos=0)``, below the intensity floor: far, grazing road).
 
-    ``noise_sigma`` is the sigma of the additive noise of a reading.
+    ``noise_sigma`` is the sigma of the additive noise of a reading. ``dark_u`` (N,), uniform in [0, 1): the
+    numbers a dark return is drawn with (a return is dark where ``dark_u < dark_prob``; default: one per return
+    from ``rng``), so that dark returns can come in patches; ``floor_u`` (N,) the same for the intensity floor.
     """
     n = reflectivity.shape[0]
     reflectivity = np.abs(reflectivity)
     dark = np.zeros(n, dtype=bool)
     if dark_prob is not None:
         dp = np.clip(np.asarray(dark_prob, dtype=np.float32), 0.0, 0.95)
-        dark = rng.random(n, dtype=np.float32) < dp
+        u = rng.random(n, dtype=np.float32) if dark_u is None else np.asarray(dark_u, dtype=np.float32)
+        dark = u < dp
     noise = rng.standard_normal(n, dtype=np.float32) * np.float32(noise_sigma)
     val = reflectivity * (np.float32(0.85) + np.float32(0.25) * np.clip(cos_incidence, 0.0, 1.0)) + noise
     if power is not None and floor_power > 0:
         ratio = np.maximum(np.asarray(power, dtype=np.float32), np.float32(1e-6)) / np.float32(floor_power)
-        dark |= rng.random(n, dtype=np.float32) < np.float32(1.0) / (np.float32(1.0) + ratio ** 4)
+        uf = rng.random(n, dtype=np.float32) if floor_u is None else np.asarray(floor_u, dtype=np.float32)
+        dark |= uf < np.float32(1.0) / (np.float32(1.0) + ratio ** 4)
     val[dark] = 0.0
     return np.round(np.clip(val, 0.0, 0.99), 2).astype(np.float32)
 

@@ -19,7 +19,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sgm_odometry.simulation.facades import window_extra_range, window_mask
-from sgm_odometry.simulation.intensity_texture import SMOOTH_READING_NOISE, intensity_gain, laser_drift_gain
+from sgm_odometry.simulation.intensity_texture import (
+    SMOOTH_READING_NOISE, clustered_uniform, intensity_gain, laser_drift_gain,
+)
 from sgm_odometry.simulation.meshes import GROUND, MeshBatch
 from sgm_odometry.simulation.routes import FRAME_DT_S, Route
 from sgm_odometry.simulation.sensor import (
@@ -76,6 +78,7 @@ class SimSettings:
     smooth_intensity_texture: bool = True
     weak_laser_share: float = 0.08
     laser_intensity_drift_sigma: float = 0.15
+    dark_return_patches: bool = False
     guard_rails: bool = True
     kerb_variety: bool = True
     ray_threads: int = 0
@@ -337,8 +340,8 @@ class LidarSimulator:
         lambert = received_power(t, refl_v, cos_inc, self.sensor, incidence_exponent=1.0, min_cos=0.0)
         refl_i = refl_v
         smooth = self.settings.smooth_intensity_texture
+        pw = T[:3, 3][None, :] + dw[idx].astype(np.float64) * r[:, None].astype(np.float64)  # hits, world frame
         if self.settings.intensity_texture:  # texture and speckle: real intensity bands are wide
-            pw = T[:3, 3][None, :] + dw[idx].astype(np.float64) * r[:, None].astype(np.float64)
             refl_i = refl_v * intensity_gain(sem_v, pw, self.seed, rng, smooth=smooth)  # the sign still marks glass
         ring_gain = self.ring_intensity_gain[ring[idx]]
         if self.settings.laser_intensity_drift_sigma > 0:  # each laser's gain drifts over the sweep
@@ -349,7 +352,11 @@ class LidarSimulator:
         inten = intensity_from_reflectivity(refl_i, cos_inc, rng,
                                             dark_prob=_dark_lut()[sem_v] if self.settings.dark_returns else None,
                                             power=lambert, floor_power=self.settings.intensity_floor_power,
-                                            noise_sigma=SMOOTH_READING_NOISE if smooth else 0.05)
+                                            noise_sigma=SMOOTH_READING_NOISE if smooth else 0.05,
+                                            dark_u=clustered_uniform(sem_v, pw, self.seed, rng)
+                                            if self.settings.dark_return_patches else None,
+                                            floor_u=clustered_uniform(sem_v, pw, self.seed, rng, layer=1)
+                                            if self.settings.dark_return_patches else None)
         if not smooth and (self.settings.ring_intensity_gain_sigma > 0 or self.settings.weak_laser_share > 0
                            or self.settings.laser_intensity_drift_sigma > 0):
             inten = np.minimum(inten * ring_gain, np.float32(1.0))

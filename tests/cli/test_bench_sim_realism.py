@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from sgm_odometry.cli import main
-from sgm_odometry.cli.bench_sim_realism import _intensity_correlation, _relief, _ring_intensity_step
+from sgm_odometry.cli.bench_sim_realism import _intensity_correlation, _relief, _ring_intensity_step, _zero_after_zero
 from sgm_odometry.simulation.sensor import HDL64E_ELEVATIONS_DEG
 
 
@@ -77,3 +77,14 @@ def test_bench_sim_realism_end_to_end(tmp_path: Path) -> None:
     assert bands
     for v in bands:
         assert 0.0 < v["intensity_q10"]["mean"] <= v["intensity_q50"]["mean"] <= v["intensity_q90"]["mean"] <= 1.0
+
+
+def test_zero_after_zero_tells_clustered_dark_returns_from_independent_ones() -> None:
+    rng = np.random.default_rng(0)
+    mask = np.ones((64, 1024), dtype=bool)
+    coin = np.where(rng.random((64, 1024)) < 0.5, 0.0, 0.3)  # each return on its own
+    assert abs(_zero_after_zero(coin, mask) - 0.5) < 0.03
+    runs = np.repeat(rng.random((64, 64)) < 0.5, 16, axis=1)  # dark in runs of 16 pixels
+    patches = np.where(runs, 0.0, 0.3)
+    assert _zero_after_zero(patches, mask) > 0.9
+    assert np.isnan(_zero_after_zero(patches, np.zeros_like(mask)))

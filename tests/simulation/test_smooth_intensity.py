@@ -87,3 +87,30 @@ def test_the_smooth_model_makes_road_intensities_correlate_along_rings_and_leave
     assert corr[0] > 0.5 and corr[1] < 0.3, corr
     lit_on, lit_off = on.points[on.points[:, 3] > 0, 3], off.points[off.points[:, 3] > 0, 3]
     assert abs(np.median(lit_on) / np.median(lit_off) - 1) < 0.1  # the bands stay where they were calibrated
+
+
+def test_clustered_uniforms_keep_the_dark_share_and_put_dark_returns_in_patches() -> None:
+    from sgm_odometry.simulation.intensity_texture import clustered_uniform
+    from sgm_odometry.simulation.world import CAR
+
+    rng = np.random.default_rng(5)
+    p = rng.uniform(-300, 300, (60000, 3))
+    sem = np.full(len(p), CAR, np.uint16)
+    u = clustered_uniform(sem, p, 0, np.random.default_rng(1))
+    assert 0.0 <= u.min() and u.max() < 1.0
+    assert abs(np.mean(u < 0.5) - 0.5) < 0.03 and abs(np.mean(u < 0.1) - 0.1) < 0.02  # uniform: shares stay
+    near = clustered_uniform(sem, p + 0.02, 0, np.random.default_rng(2))  # 3.5 cm away, other noise
+    dark, dark_near = u < 0.5, near < 0.5
+    assert np.mean(dark_near[dark]) > 0.75  # a dark return's neighbour is mostly dark too
+    coin = np.random.default_rng(3).random(len(p)) < 0.5
+    assert abs(np.mean(coin[dark]) - 0.5) < 0.03
+
+
+def test_dark_return_patches_are_off_by_default_and_change_only_intensities() -> None:
+    assert not SimSettings().dark_return_patches
+    route = make_route("test", frames=4)
+    on = LidarSimulator(route, seed=1, settings=dataclasses.replace(FAST, dark_return_patches=True)).simulate(2)
+    off = LidarSimulator(route, seed=1, settings=FAST).simulate(2)
+    np.testing.assert_array_equal(on.points[:, :3], off.points[:, :3])
+    assert not np.array_equal(on.points[:, 3], off.points[:, 3])
+    assert abs(np.mean(on.points[:, 3] == 0) - np.mean(off.points[:, 3] == 0)) < 0.02
