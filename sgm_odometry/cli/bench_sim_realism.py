@@ -358,8 +358,8 @@ def run(args: argparse.Namespace) -> int:
           "difference of the range| [cm] along a ring / across rings in the 64 x 1024 range image, 3-20 m; zero: share of "
           "intensity-0 points):")
     label = {"roughness_cm": " roughness", "relief_along_cm": " relief along", "relief_across_cm": " relief across",
-             "zero_intensity": " zero int.", "zero_after_zero": " zero after zero", "intensity_q10": " int. q10", "intensity_q50": " int. q50",
-             "intensity_q90": " int. q90", "ring_intensity_step": " ring int. step",
+             "zero_intensity": " zero int.", "zero_after_zero": " zero after zero", "intensity_q10": " int. q10",
+             "intensity_q50": " int. q50", "intensity_q90": " int. q90", "ring_intensity_step": " ring int. step",
              "intensity_corr_along": " int. corr along", "intensity_corr_across": " int. corr across"}
     for name in SURFACE_CLASSES:
         for key in _SURFACE_KEYS:

@@ -1,8 +1,8 @@
 """Compiled (numba) inner loop of the smooth intensity texture: 3-D value noise over hashed lattice values.
 
-The kernel computes what ``intensity_texture._value_noise3_numpy`` computes (the same ``world.hash01`` lattice
-values, the same smoothstep weights) in one pass over the points, without the (N,) temporaries of 8 corners x
-4 keys. Compiled on first use and cached next to this file (``cache=True``).
+The kernel computes what a numpy loop over the 8 lattice corners computes (``world.hash01`` of (key, ix, iy, iz)
+as lattice values, smoothstep weights; the reference is in tests/simulation/test_smooth_intensity.py) in one pass
+over the points, without the (N,) temporaries of 8 corners x 4 keys. Compiled on first use and cached next to this file (``cache=True``).
 """
 
 from __future__ import annotations

@@ -97,27 +97,10 @@ def _smooth_luts() -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np
             class_lut(SMOOTH_SPECKLE_LOG_SIGMA, 0.12))
 
 
-def _value_noise3_numpy(g: NDArray[np.float64], key: NDArray[np.integer], seed: int, layer: int) -> NDArray[np.float64]:
-    """(N,) trilinear value noise with smoothstep weights over lattice values of unit variance and zero mean at
-    (N, 3) lattice coordinates ``g``, one independent lattice per ``key`` (N,). The reference of the compiled
-    ``_texture_kernel.value_noise3``."""
-    i = np.floor(g).astype(np.int64)
-    f = g - i
-    f = f * f * (3.0 - 2.0 * f)
-    out = np.zeros(g.shape[0])
-    for dx in (0, 1):
-        wx = f[:, 0] if dx else 1.0 - f[:, 0]
-        for dy in (0, 1):
-            wy = f[:, 1] if dy else 1.0 - f[:, 1]
-            for dz in (0, 1):
-                wz = f[:, 2] if dz else 1.0 - f[:, 2]
-                u = hash01(seed, layer, key, i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz)
-                out += wx * wy * wz * (u - 0.5)
-    return out * np.sqrt(12.0)
-
-
 def _value_noise3(g: NDArray[np.float64], key: NDArray[np.integer], seed: int, layer: int) -> NDArray[np.float64]:
-    """The compiled :func:`_value_noise3_numpy`."""
+    """(N,) trilinear value noise with smoothstep weights over lattice values of unit variance and zero mean at
+    (N, 3) lattice coordinates ``g``, one independent lattice per ``key`` (N,): ``hash01(seed, layer, key, ix, iy,
+    iz)`` at the lattice points (compiled, ``_texture_kernel.value_noise3``)."""
     from sgm_odometry.simulation._texture_kernel import value_noise3
 
     return value_noise3(np.ascontiguousarray(g, dtype=np.float64), np.ascontiguousarray(key, dtype=np.int64),

@@ -338,27 +338,27 @@ class LidarSimulator:
             r = r + self.ring_range_bias_m[ring[idx]]
         xyz = d_loc * r[:, None]
         lambert = received_power(t, refl_v, cos_inc, self.sensor, incidence_exponent=1.0, min_cos=0.0)
+        st = self.settings
+        smooth, patches = st.smooth_intensity_texture, st.dark_return_patches
         refl_i = refl_v
-        smooth = self.settings.smooth_intensity_texture
-        pw = T[:3, 3][None, :] + dw[idx].astype(np.float64) * r[:, None].astype(np.float64)  # hits, world frame
-        if self.settings.intensity_texture:  # texture and speckle: real intensity bands are wide
+        if st.intensity_texture or patches:  # hits in the world frame: the textures are fixed there
+            pw = T[:3, 3][None, :] + dw[idx].astype(np.float64) * r[:, None].astype(np.float64)
+        if st.intensity_texture:  # texture and speckle: real intensity bands are wide
             refl_i = refl_v * intensity_gain(sem_v, pw, self.seed, rng, smooth=smooth)  # the sign still marks glass
         ring_gain = self.ring_intensity_gain[ring[idx]]
-        if self.settings.laser_intensity_drift_sigma > 0:  # each laser's gain drifts over the sweep
+        if st.laser_intensity_drift_sigma > 0:  # each laser's gain drifts over the sweep
             ring_gain = ring_gain * laser_drift_gain(ring[idx], column[idx] * (360.0 / self.sensor.n_columns),
-                                                     self.sensor.n_rings, self.settings.laser_intensity_drift_sigma, rng)
+                                                     self.sensor.n_rings, st.laser_intensity_drift_sigma, rng)
         if smooth:  # the laser's gain acts on the received power, before the reading is quantised
             refl_i, lambert = refl_i * ring_gain, lambert * ring_gain
         inten = intensity_from_reflectivity(refl_i, cos_inc, rng,
-                                            dark_prob=_dark_lut()[sem_v] if self.settings.dark_returns else None,
-                                            power=lambert, floor_power=self.settings.intensity_floor_power,
+                                            dark_prob=_dark_lut()[sem_v] if st.dark_returns else None,
+                                            power=lambert, floor_power=st.intensity_floor_power,
                                             noise_sigma=SMOOTH_READING_NOISE if smooth else 0.05,
-                                            dark_u=clustered_uniform(sem_v, pw, self.seed, rng)
-                                            if self.settings.dark_return_patches else None,
+                                            dark_u=clustered_uniform(sem_v, pw, self.seed, rng) if patches else None,
                                             floor_u=clustered_uniform(sem_v, pw, self.seed, rng, layer=1)
-                                            if self.settings.dark_return_patches else None)
-        if not smooth and (self.settings.ring_intensity_gain_sigma > 0 or self.settings.weak_laser_share > 0
-                           or self.settings.laser_intensity_drift_sigma > 0):
+                                            if patches else None)
+        if not smooth:  # session 14: the laser's gain scales the quantised reading (all gains 1 when they are off)
             inten = np.minimum(inten * ring_gain, np.float32(1.0))
         far = r > self.settings.label_max_range_m
         sem_v[far] = 0

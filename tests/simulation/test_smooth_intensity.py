@@ -9,12 +9,28 @@ import numpy as np
 from sgm_odometry.cli.bench_sim_realism import _intensity_correlation, _relief
 from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.simulation import LidarSimulator, SimSettings, make_route
-from sgm_odometry.simulation.intensity_texture import (
-    _value_noise3, _value_noise3_numpy, laser_drift_gain, smooth_field,
-)
+from sgm_odometry.simulation.intensity_texture import _value_noise3, laser_drift_gain, smooth_field
+from sgm_odometry.simulation.world import hash01
 
 FAST = SimSettings(neighbourhood_tiles=1, tile_cache=16)
 OFF = dataclasses.replace(FAST, smooth_intensity_texture=False, weak_laser_share=0.0, laser_intensity_drift_sigma=0.0)
+
+
+def _value_noise3_numpy(g: np.ndarray, key: np.ndarray, seed: int, layer: int) -> np.ndarray:
+    """The numpy reference of the compiled value noise (``_texture_kernel.value_noise3``)."""
+    i = np.floor(g).astype(np.int64)
+    f = g - i
+    f = f * f * (3.0 - 2.0 * f)
+    out = np.zeros(g.shape[0])
+    for dx in (0, 1):
+        wx = f[:, 0] if dx else 1.0 - f[:, 0]
+        for dy in (0, 1):
+            wy = f[:, 1] if dy else 1.0 - f[:, 1]
+            for dz in (0, 1):
+                wz = f[:, 2] if dz else 1.0 - f[:, 2]
+                u = hash01(seed, layer, key, i[:, 0] + dx, i[:, 1] + dy, i[:, 2] + dz)
+                out += wx * wy * wz * (u - 0.5)
+    return out * np.sqrt(12.0)
 
 
 def test_the_compiled_value_noise_is_the_numpy_reference() -> None:
