@@ -262,7 +262,8 @@ simulation:
   smooth_intensity_texture: true
   weak_laser_share: 0.08
   laser_intensity_drift_sigma: 0.15
-  dark_return_patches: false
+  dark_return_patches: true
+  dark_return_runs: 0.2
   guard_rails: true
   kerb_variety: true
   ray_threads: 0
@@ -322,6 +323,11 @@ segmentation:
   knn_k: 5
   knn_cutoff_m: 1.0
   knn_all_points: false
+  object_vote_classes:
+  - car
+  - truck
+  - other-vehicle
+  object_vote_tolerance_m: 0.5
   training:
     seed: 0
     train_sequences:

@@ -543,9 +543,14 @@ class SimulationConfig(_Strict):
         "than neighbours along a ring (0: off)"
     )
     dark_return_patches: bool = Field(
-        False, description="dark returns (intensity 0) come in patches of about 0.3 m on a surface, as on real car "
-        "paint, instead of one coin per return; the share per material stays (bench sim-realism's zero after zero; "
-        "off by default until a segmenter is trained with it)"
+        True, description="dark returns (intensity 0) come in patches on a surface (a smooth field with a 1.5 m "
+        "correlation length), as on real car paint and facades, instead of one coin per return; the share per "
+        "material stays (bench sim-realism's zero after zero / zero below zero; off: session 15)"
+    )
+    dark_return_runs: float = Field(
+        0.2, ge=0.0, lt=1.0, description="share of the dark returns' randomness that belongs to the laser: dark returns "
+        "(intensity 0) then also come in runs along a laser's sweep, as on real scans, where a 0 is followed by a 0 "
+        "along the ring more often than across rings (bench sim-realism's zero after zero; 0: off)"
     )
     guard_rails: bool = Field(
         True, description="crash barriers (fence) at the road edge along stretches of country roads and suburban "
@@ -706,6 +711,12 @@ class SegmentationConfig(_Strict):
         False, description="kNN clean-up votes for every point (RangeNet++); false: only for points farther than the "
         "cutoff in range from the point their pixel shows (~10x cheaper)"
     )
+    object_vote_classes: list[str] = Field(
+        default_factory=lambda: ["car", "truck", "other-vehicle"], description="after the kNN clean-up the points "
+        "predicted as one of these SemanticKITTI train classes are clustered together and each cluster takes the one "
+        "of them with the largest summed probability (a truck's cab and box are one object); []: no vote"
+    )
+    object_vote_tolerance_m: float = Field(0.5, gt=0.0, le=5.0, description="object vote: Euclidean clustering tolerance")
     training: SegmentationTrainingConfig = Field(default_factory=SegmentationTrainingConfig)
 
     @field_validator("knn_window")
@@ -713,6 +724,17 @@ class SegmentationConfig(_Strict):
     def _odd(cls, v: int) -> int:
         if v % 2 != 1:
             raise ValueError("knn_window must be odd")
+        return v
+
+    @field_validator("object_vote_classes")
+    @classmethod
+    def _train_classes(cls, v: list[str]) -> list[str]:
+        from sgm_odometry.labelmap import semantic_kitti
+
+        known = set(semantic_kitti().train_names.values()) - {"unlabeled"}
+        bad = [c for c in v if c not in known]
+        if bad:
+            raise ValueError(f"unknown SemanticKITTI train classes {bad}; use names like car, truck, other-vehicle")
         return v
 
 

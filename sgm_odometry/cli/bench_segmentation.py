@@ -9,7 +9,7 @@
    simulator's labels, points labelled 0 (unlabelled, beyond 50 m) left out, as SemanticKITTI does.
 2. The labelled real SemanticKITTI frames in ``../shared/data/real`` (seq 07 frames 0-3; seq 00 frames 0-2, 52,
    4501): the same IoU. The network never saw real data, so this measures the simulation gap.
-3. Time per scan (projection + network + kNN), median wall time and thread CPU time (robust to other processes
+3. Time per scan (projection + network + kNN + object vote), median wall time and thread CPU time (robust to other processes
    on a busy machine), with ``segmentation.inference_threads`` threads, and the wall time with 2 threads.
 4. The pipeline (``runner.run_sequence``) twice on the same simulated sequence, ground-truth vs predicted labels:
    t_err, r_err, ATE, loops accepted / false, revisits closed (``pipeline``: sim 08, 400 frames, no revisit), and
@@ -213,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
           f"({out['cpu_ms_per_scan_median']:.1f} ms CPU of this thread) with {old} thread(s) "
           f"(projection {out['ms_per_scan_parts_median']['project']:.1f}, "
           f"intensity {out['ms_per_scan_parts_median'].get('intensity', 0.0):.1f}, network {out['ms_per_scan_parts_median']['network']:.1f}, "
-          f"kNN {out['ms_per_scan_parts_median']['knn']:.1f}); {out['ms_per_scan_median_2_threads']:.1f} ms with 2 threads")
+          f"kNN {out['ms_per_scan_parts_median']['knn']:.1f}, object vote {out['ms_per_scan_parts_median'].get('vote', 0.0):.1f}); {out['ms_per_scan_median_2_threads']:.1f} ms with 2 threads")
 
     # 4. pipeline with GT vs predicted labels
     if not args.no_pipeline:

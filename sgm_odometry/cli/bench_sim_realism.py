@@ -102,6 +102,7 @@ def _rings(points: Any) -> int:
 #: per-class surface figures: roughness, range relief, zero-intensity share, percentiles of the non-zero intensities,
 #: the intensity step between adjacent rings, the intensity correlation of neighbouring pixels along / across rings
 _SURFACE_KEYS = ("roughness_cm", "relief_along_cm", "relief_across_cm", "zero_intensity", "zero_after_zero",
+                 "zero_across_zero",
                  "intensity_q10", "intensity_q50", "intensity_q90", "ring_intensity_step", "intensity_corr_along",
                  "intensity_corr_across")
 
@@ -143,6 +144,7 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
             out[name][f"intensity_q{q}"] = float(np.percentile(lit, q)) if lit.size >= 20 else float("nan")
         out[name]["ring_intensity_step"] = _ring_intensity_step(pix_intensity, pix)
         out[name]["zero_after_zero"] = _zero_after_zero(pix_intensity, pix)
+        out[name]["zero_across_zero"] = _zero_after_zero(pix_intensity, pix, axis=-2)
         for key, axis in (("intensity_corr_along", -1), ("intensity_corr_across", -2)):
             out[name][key] = _intensity_correlation(pix_intensity, pix, axis)
     return out
@@ -167,21 +169,26 @@ def _intensity_correlation(intensity: Any, mask: Any, axis: int, min_pairs: int 
     return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
-def _zero_after_zero(intensity: Any, mask: Any, min_pairs: int = 50) -> float:
-    """P(a pixel of one class reads intensity 0 | its left neighbour along the ring, of the same class, reads 0);
-    intensity, mask (H, W); NaN below ``min_pairs`` such neighbours.
+def _zero_after_zero(intensity: Any, mask: Any, axis: int = -1, min_pairs: int = 50) -> float:
+    """P(a pixel of one class reads intensity 0 | its neighbour of the same class reads 0), the neighbour to its
+    left along the ring (``axis`` -1) or in the row above (-2); intensity, mask (H, W); NaN below ``min_pairs``
+    such neighbours.
 
     Against the class's zero share it tells clustered dark returns from independent ones: real car paint reads 0
-    in patches (0.87 next to a 0 against 0.53 overall), a per-return coin reads its own share.
+    in patches (0.87 next to a 0 along the ring against 0.53 overall), a per-return coin reads its own share. Real
+    dark returns cluster more along a ring than across (building 0.71 / 0.43 at 0.05): part belongs to the laser.
     """
     import numpy as np
 
     zero = mask & (intensity == 0)
-    both = mask[:, :-1] & mask[:, 1:]
-    left_zero = zero[:, :-1] & both
-    if left_zero.sum() < min_pairs:
+    if axis == -1:
+        both, z0, z1 = mask[:, :-1] & mask[:, 1:], zero[:, :-1], zero[:, 1:]
+    else:
+        both, z0, z1 = mask[:-1] & mask[1:], zero[:-1], zero[1:]
+    first_zero = z0 & both
+    if first_zero.sum() < min_pairs:
         return float("nan")
-    return float((left_zero & zero[:, 1:]).sum() / left_zero.sum())
+    return float((first_zero & z1).sum() / first_zero.sum())
 
 
 def _ring_intensity_step(intensity: Any, mask: Any, min_pixels: int = 30) -> float:
@@ -358,7 +365,8 @@ def run(args: argparse.Namespace) -> int:
           "difference of the range| [cm] along a ring / across rings in the 64 x 1024 range image, 3-20 m; zero: share of "
           "intensity-0 points):")
     label = {"roughness_cm": " roughness", "relief_along_cm": " relief along", "relief_across_cm": " relief across",
-             "zero_intensity": " zero int.", "zero_after_zero": " zero after zero", "intensity_q10": " int. q10",
+             "zero_intensity": " zero int.", "zero_after_zero": " zero after zero",
+             "zero_across_zero": " zero below zero", "intensity_q10": " int. q10",
              "intensity_q50": " int. q50", "intensity_q90": " int. q90", "ring_intensity_step": " ring int. step",
              "intensity_corr_along": " int. corr along", "intensity_corr_across": " int. corr across"}
     for name in SURFACE_CLASSES:

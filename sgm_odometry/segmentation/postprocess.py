@@ -97,3 +97,52 @@ def knn_labels(range_image: NDArray[np.floating], label_image: NDArray[np.intege
     out = own.copy()
     out[todo] = np.where(has, best, own[todo])
     return out
+
+
+@dataclass(frozen=True)
+class ObjectVoteParams:
+    """Object vote settings (:func:`object_vote`).
+
+    Attributes:
+        classes: train ids that vote together (vehicle classes: a truck's cab and box are one object).
+        tolerance_m: Euclidean clustering tolerance [m] of the points predicted as any of ``classes``.
+    """
+
+    classes: tuple[int, ...] = ()
+    tolerance_m: float = 0.5
+
+
+def object_vote(xyz_m: NDArray[np.floating], labels: NDArray[np.integer], class_probs: NDArray[np.floating],
+                params: ObjectVoteParams) -> NDArray[np.int64]:
+    """(N,) labels after an object vote: the points predicted as one of ``params.classes`` are clustered
+    (Euclidean, ``tolerance_m``, all those classes together) and every cluster takes the class of ``classes``
+    with the largest summed probability over its points.
+
+    The network labels pixels, not objects: the cab of a truck reads truck and its box other-vehicle, a van is
+    half car. One object, one class.
+
+    Args:
+        xyz_m: (N, 3) points [m] (LiDAR frame).
+        labels: (N,) predicted train ids.
+        class_probs: (M, len(classes)) probability of each voting class at the M points whose label is one of
+            ``classes``, in point order.
+        params: the classes and the tolerance.
+    """
+    from sgm_odometry.semantics.clustering import cluster_points
+
+    lab = np.asarray(labels, dtype=np.int64).copy()
+    cls = np.asarray(params.classes, dtype=np.int64)
+    sel = np.flatnonzero(np.isin(lab, cls))
+    if sel.size == 0 or cls.size < 2:
+        return lab
+    probs = np.asarray(class_probs, dtype=np.float64)
+    if probs.shape != (sel.size, cls.size):
+        raise ValueError(f"class_probs must be ({sel.size}, {cls.size}), got {probs.shape}")
+    cluster = cluster_points(np.asarray(xyz_m, dtype=np.float32)[sel], np.zeros(sel.size, dtype=np.int64),
+                             np.array([params.tolerance_m], dtype=np.float32))
+    ok = cluster >= 0
+    n_clusters = int(cluster.max()) + 1 if np.any(ok) else 0
+    score = np.zeros((n_clusters, cls.size))
+    np.add.at(score, cluster[ok], probs[ok])
+    lab[sel[ok]] = cls[score.argmax(axis=1)][cluster[ok]]
+    return lab

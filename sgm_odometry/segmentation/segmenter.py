@@ -30,7 +30,7 @@ from sgm_odometry.errors import ModelError
 from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.segmentation.intensity import DEFAULT_BINS, MODES, RunningIntensityMatcher, match_intensities
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec, fuse_batchnorm
-from sgm_odometry.segmentation.postprocess import KnnParams, knn_labels
+from sgm_odometry.segmentation.postprocess import KnnParams, ObjectVoteParams, knn_labels, object_vote
 from sgm_odometry.segmentation.projection import ProjectionParams, RangeImage, project, range_second_difference
 
 log = logging.getLogger(__name__)
@@ -181,12 +181,14 @@ class Segmenter:
         intensity_bins: histogram bins of that matching.
         intensity_mode: ``quantile`` (each scan's own distribution is matched) or ``quantile_running`` (a running
             estimate over the scans segmented so far; :meth:`reset_intensity` starts a new estimate).
+        object_vote: after the kNN clean-up, points predicted as one of its classes vote per object
+            (:func:`~sgm_odometry.segmentation.postprocess.object_vote`); None: no vote.
     """
 
     def __init__(self, model: RangeSegNet, projection: ProjectionParams, channel_mean: NDArray[np.floating],
                  channel_std: NDArray[np.floating], knn: KnnParams | None = None, threads: int = 1,
                  intensity_reference: NDArray[np.floating] | None = None, intensity_bins: int = DEFAULT_BINS,
-                 intensity_mode: str = "quantile") -> None:
+                 intensity_mode: str = "quantile", object_vote: ObjectVoteParams | None = None) -> None:
         self.model = fuse_batchnorm(model).to(memory_format=torch.channels_last)
         self.projection = projection
         self.mean = np.asarray(channel_mean, dtype=np.float32)
@@ -201,6 +203,7 @@ class Segmenter:
         self.intensity_mode = intensity_mode
         self._running = (RunningIntensityMatcher(self.intensity_reference, bins=self.intensity_bins)
                          if self.intensity_reference is not None and intensity_mode == "quantile_running" else None)
+        self.object_vote = object_vote if object_vote is not None and len(object_vote.classes) > 1 else None
         self._raw_lut = train_to_raw_lut()
         self.metadata: dict[str, Any] = {}
         #: seconds of the last call per step: project, network, knn
@@ -235,8 +238,26 @@ class Segmenter:
             out = knn_labels(rimg.image[0], lab_img, rimg.rows, rimg.cols, rimg.ranges_m, logits.shape[0], self.knn,
                              pixel_point=rimg.pixel_point)
         t3 = time.perf_counter()
-        self.last_timing_s = {"project": t1 - t0, "intensity": t1b - t1, "network": t2 - t1b, "knn": t3 - t2}
+        if self.object_vote is not None:
+            out = self._vote(pts[:, :3], out, logits, rimg)
+        t4 = time.perf_counter()
+        self.last_timing_s = {"project": t1 - t0, "intensity": t1b - t1, "network": t2 - t1b, "knn": t3 - t2,
+                              "vote": t4 - t3}
         return out
+
+    def _vote(self, xyz_m: NDArray[np.float32], labels: NDArray[np.int64], logits: NDArray[np.float32],
+              rimg: RangeImage) -> NDArray[np.int64]:
+        """Object vote over the voting classes; each point's class probabilities are its pixel's softmax."""
+        assert self.object_vote is not None
+        cls = np.asarray(self.object_vote.classes, dtype=np.int64)
+        sel = np.flatnonzero(np.isin(labels, cls))
+        if sel.size == 0:
+            return labels
+        lg = logits[:, rimg.rows[sel], rimg.cols[sel]].T.astype(np.float64)  # (M, n_classes); unlabelled is -inf
+        lg -= lg.max(axis=1, keepdims=True)
+        p = np.exp(lg)
+        probs = p[:, cls] / p.sum(axis=1, keepdims=True)
+        return object_vote(xyz_m, labels, probs, self.object_vote)
 
     def reset_intensity(self) -> None:
         """Start a new running intensity estimate (mode quantile_running; call it between recordings)."""
@@ -263,10 +284,14 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
     knn = KnnParams()
     threads = 1
     mode = "quantile"
+    vote = None
     if seg is not None:
         knn = KnnParams(window=seg.knn_window, k=seg.knn_k, cutoff_m=seg.knn_cutoff_m, all_points=seg.knn_all_points)
         threads = seg.inference_threads
         mode = getattr(seg, "intensity_normalisation", "quantile")
+        if seg.object_vote_classes:
+            train_id = {name: t for t, name in semantic_kitti().train_names.items()}
+            vote = ObjectVoteParams(tuple(train_id[c] for c in seg.object_vote_classes), seg.object_vote_tolerance_m)
     ref, bins = weights_intensity_reference(meta, path)
     trained = weights_intensity_mode(meta)
     if mode == "none" and ref is not None:
@@ -279,7 +304,7 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
         log.warning("%s was trained with intensity normalisation %s, running it with %s", path, trained, mode)
     s = Segmenter(model, ProjectionParams(**meta["projection"]), meta["channel_mean"], meta["channel_std"], knn=knn,
                   threads=threads, intensity_reference=ref, intensity_bins=bins,
-                  intensity_mode=mode if mode != "none" else "quantile")
+                  intensity_mode=mode if mode != "none" else "quantile", object_vote=vote)
     s.metadata = meta
     log.info("segmenter weights %s (%s)", path, meta.get("extra", {}).get("summary", ""))
     return s

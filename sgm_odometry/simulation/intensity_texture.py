@@ -86,8 +86,10 @@ _SMOOTH_LAYER = 91
 #: intensity, less each row's mean, falls from 0.65 at 0.35 deg to 0.45 at 2.8 deg)
 LASER_DRIFT_STEP_DEG = 4.0
 #: correlation length [m] and field share of the clustered dark returns (``simulation.dark_return_patches``)
-DARK_PATCH_SCALE_M = 0.3
-DARK_PATCH_COHERENCE = 0.9
+DARK_PATCH_SCALE_M = 1.5
+DARK_PATCH_COHERENCE = 0.99
+#: correlation of consecutive firings of one laser in its dark-return runs (``simulation.dark_return_runs``)
+DARK_RUN_STEP_CORR = 0.98
 
 
 @functools.cache
@@ -126,19 +128,53 @@ def smooth_field(points_world_m: NDArray[np.float64], scale_m: NDArray[np.floati
 
 def clustered_uniform(semantic_raw: NDArray[np.uint16], points_world_m: NDArray[np.float64], seed: int,
                       rng: np.random.Generator, scale_m: float = DARK_PATCH_SCALE_M,
-                      coherence: float = DARK_PATCH_COHERENCE, layer: int = 0) -> NDArray[np.float32]:
+                      coherence: float = DARK_PATCH_COHERENCE, layer: int = 0,
+                      laser_run: NDArray[np.floating] | None = None, run_share: float = 0.0) -> NDArray[np.float32]:
     """(N,) numbers uniform in [0, 1) that are alike for returns close together on one surface: the normal CDF of
     ``coherence`` x a smooth world-fixed field (:func:`smooth_field`, ``scale_m``, one per class) plus
     ``sqrt(1 - coherence^2)`` x per-return noise. Thresholded at a class's dark-return probability they keep
     that share of dark returns but put them in patches, as on real car paint (P(0) 0.53, and 0.87 next to a 0).
     ``layer`` picks an independent set of fields (one per cause of dark returns).
+
+    ``laser_run`` (N,), unit normal per return (:func:`laser_run_normal`), takes ``run_share`` of the variance
+    (the surface part the rest): dark returns then also come in runs along a laser's sweep.
     """
     from scipy.special import ndtr
 
     n = semantic_raw.shape[0]
-    field = smooth_field(points_world_m, np.full(n, scale_m), semantic_raw.astype(np.int64) + ((1 + layer) << 16), seed)
-    z = coherence * field + np.sqrt(1.0 - coherence ** 2) * rng.standard_normal(n)
+    z = np.sqrt(1.0 - coherence ** 2) * rng.standard_normal(n)
+    if coherence > 0:
+        key = semantic_raw.astype(np.int64) + ((1 + layer) << 16)
+        z = coherence * smooth_field(points_world_m, np.full(n, scale_m), key, seed) + z
+    if laser_run is not None and run_share > 0:
+        z = np.sqrt(1.0 - run_share) * z + np.sqrt(run_share) * np.asarray(laser_run, dtype=np.float64)
     return np.minimum(ndtr(z), np.nextafter(1.0, 0.0)).astype(np.float32)
+
+
+def laser_run_normal(ring: NDArray[np.integer], column: NDArray[np.integer], n_rings: int, n_columns: int,
+                     step_corr: float, rng: np.random.Generator) -> NDArray[np.float64]:
+    """(N,) a unit normal process per laser along its sweep, new in every frame: an AR(1) series over the firing
+    columns with correlation ``step_corr`` between consecutive firings, read at each return's (ring, column).
+
+    Real dark returns come in runs along a ring more than across rings on the same surface (building: P(0) 0.05,
+    0.71 next to a 0 along the ring, 0.43 next to a 0 across; road 0.08 / 0.75 / 0.39): part of them belongs to
+    the laser's firing sequence, not to the surface.
+
+    Args:
+        ring, column: (N,) laser and firing column of each return.
+        n_rings, n_columns: the sensor's lasers and firings per sweep.
+        step_corr: correlation of consecutive firings, in [0, 1).
+        rng: the frame's generator.
+    """
+    from scipy.signal import lfilter
+
+    a = float(step_corr)
+    if not 0.0 <= a < 1.0:
+        raise ValueError(f"step_corr must be in [0, 1), got {a}")
+    white = rng.standard_normal((n_rings, n_columns))
+    white[:, 0] /= np.sqrt(1.0 - a * a)  # the series starts in its stationary state
+    series = lfilter([np.sqrt(1.0 - a * a)], [1.0, -a], white, axis=1)
+    return series[np.asarray(ring, dtype=np.int64), np.asarray(column, dtype=np.int64)]
 
 
 def laser_drift_gain(ring: NDArray[np.integer], azimuth_deg: NDArray[np.floating], n_rings: int, log_sigma: float,

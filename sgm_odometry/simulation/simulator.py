@@ -20,7 +20,8 @@ from numpy.typing import NDArray
 
 from sgm_odometry.simulation.facades import window_extra_range, window_mask
 from sgm_odometry.simulation.intensity_texture import (
-    SMOOTH_READING_NOISE, clustered_uniform, intensity_gain, laser_drift_gain,
+    DARK_PATCH_COHERENCE, DARK_RUN_STEP_CORR, SMOOTH_READING_NOISE, clustered_uniform, intensity_gain,
+    laser_drift_gain, laser_run_normal,
 )
 from sgm_odometry.simulation.meshes import GROUND, MeshBatch
 from sgm_odometry.simulation.routes import FRAME_DT_S, Route
@@ -78,7 +79,8 @@ class SimSettings:
     smooth_intensity_texture: bool = True
     weak_laser_share: float = 0.08
     laser_intensity_drift_sigma: float = 0.15
-    dark_return_patches: bool = False
+    dark_return_patches: bool = True
+    dark_return_runs: float = 0.2
     guard_rails: bool = True
     kerb_variety: bool = True
     ray_threads: int = 0
@@ -351,13 +353,19 @@ class LidarSimulator:
                                                      self.sensor.n_rings, st.laser_intensity_drift_sigma, rng)
         if smooth:  # the laser's gain acts on the received power, before the reading is quantised
             refl_i, lambert = refl_i * ring_gain, lambert * ring_gain
+        dark_u = floor_u = None
+        if patches or st.dark_return_runs > 0:  # dark returns in patches on a surface and / or runs along a laser
+            run = (laser_run_normal(ring[idx], column[idx], self.sensor.n_rings, self.sensor.n_columns,
+                                    DARK_RUN_STEP_CORR, rng) if st.dark_return_runs > 0 else None)
+            coh = DARK_PATCH_COHERENCE if patches else 0.0
+            dark_u, floor_u = (clustered_uniform(sem_v, pw if patches else None, self.seed, rng, coherence=coh,
+                                                 layer=layer, laser_run=run, run_share=st.dark_return_runs)
+                               for layer in (0, 1))
         inten = intensity_from_reflectivity(refl_i, cos_inc, rng,
                                             dark_prob=_dark_lut()[sem_v] if st.dark_returns else None,
                                             power=lambert, floor_power=st.intensity_floor_power,
                                             noise_sigma=SMOOTH_READING_NOISE if smooth else 0.05,
-                                            dark_u=clustered_uniform(sem_v, pw, self.seed, rng) if patches else None,
-                                            floor_u=clustered_uniform(sem_v, pw, self.seed, rng, layer=1)
-                                            if patches else None)
+                                            dark_u=dark_u, floor_u=floor_u)
         if not smooth:  # session 14: the laser's gain scales the quantised reading (all gains 1 when they are off)
             inten = np.minimum(inten * ring_gain, np.float32(1.0))
         far = r > self.settings.label_max_range_m

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from sgm_odometry.segmentation.postprocess import KnnParams, knn_labels
 
@@ -42,3 +43,53 @@ def test_empty_pixels_do_not_vote() -> None:
     lab[:, 8:12] = 9
     out = knn_labels(r_img, lab, np.array([4]), np.array([10]), np.array([0.3], np.float32), 10, KnnParams())
     assert out[0] == 9  # no voter within the cutoff: own (empty) pixel's network label
+
+
+def _two_objects(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) points of two boxes 3 m apart plus a wall point; (N,) labels: box A mostly truck (4) with an
+    other-vehicle (5) patch, box B all car (1), the wall building (13)."""
+    a = rng.uniform([0, 0, 0], [6, 2.5, 3], (600, 3))
+    b = rng.uniform([9, 0, 0], [13, 1.8, 1.5], (300, 3))
+    xyz = np.concatenate([a, b, [[30.0, 0, 0]]])
+    lab = np.concatenate([np.where(a[:, 0] > 4.5, 5, 4), np.full(300, 1), [13]])
+    return xyz.astype(np.float32), lab
+
+
+def test_object_vote_gives_each_vehicle_cluster_one_class_and_leaves_the_rest() -> None:
+    from sgm_odometry.segmentation.postprocess import ObjectVoteParams, object_vote
+
+    xyz, lab = _two_objects(np.random.default_rng(0))
+    params = ObjectVoteParams(classes=(1, 4, 5), tolerance_m=0.6)
+    sel = np.isin(lab, params.classes)
+    probs = np.eye(3)[np.searchsorted(params.classes, lab[sel])] * 0.8 + 0.05  # (M, 3): sure of its own label
+    out = object_vote(xyz, lab, probs, params)
+    np.testing.assert_array_equal(out[:600], 4)  # the truck's other-vehicle patch joins the truck
+    np.testing.assert_array_equal(out[600:900], 1)
+    assert out[900] == 13
+    # the vote sums probabilities: a confident minority outvotes an unsure majority
+    probs2 = probs.copy()
+    probs2[lab[sel] == 4] = [0.0, 0.34, 0.33]
+    probs2[lab[sel] == 5] = [0.0, 0.0, 1.0]
+    assert np.all(object_vote(xyz, lab, probs2, params)[:600] == 5)
+    # no vote with fewer than two classes, and a clear error on a wrong shape
+    np.testing.assert_array_equal(object_vote(xyz, lab, probs[:, :1], ObjectVoteParams((1,), 0.6)), lab)
+    with pytest.raises(ValueError, match="class_probs"):
+        object_vote(xyz, lab, probs[:10], params)
+
+
+def test_the_segmenter_applies_the_object_vote_from_the_config(tiny_weights) -> None:  # type: ignore[no-untyped-def]
+    from sgm_odometry.config import load_config
+    from sgm_odometry.errors import ConfigError
+    from sgm_odometry.segmentation.segmenter import make_segmenter
+
+    from .conftest import ring_scan
+
+    pts = ring_scan(np.random.default_rng(0))
+    seg = make_segmenter(load_config(None), weights_path=tiny_weights)
+    assert seg.object_vote is not None and seg.object_vote.classes == (1, 4, 5)
+    assert seg.predict(pts).shape == (pts.shape[0],) and "vote" in seg.last_timing_s
+    off = make_segmenter(load_config(None, {"segmentation": {"object_vote_classes": []}}), weights_path=tiny_weights)
+    assert off.object_vote is None
+    assert off.predict(pts).shape == (pts.shape[0],)
+    with pytest.raises(ConfigError, match="lorry"):
+        load_config(None, {"segmentation": {"object_vote_classes": ["lorry"]}})

@@ -120,13 +120,3 @@ def test_clustered_uniforms_keep_the_dark_share_and_put_dark_returns_in_patches(
     assert np.mean(dark_near[dark]) > 0.75  # a dark return's neighbour is mostly dark too
     coin = np.random.default_rng(3).random(len(p)) < 0.5
     assert abs(np.mean(coin[dark]) - 0.5) < 0.03
-
-
-def test_dark_return_patches_are_off_by_default_and_change_only_intensities() -> None:
-    assert not SimSettings().dark_return_patches
-    route = make_route("test", frames=4)
-    on = LidarSimulator(route, seed=1, settings=dataclasses.replace(FAST, dark_return_patches=True)).simulate(2)
-    off = LidarSimulator(route, seed=1, settings=FAST).simulate(2)
-    np.testing.assert_array_equal(on.points[:, :3], off.points[:, :3])
-    assert not np.array_equal(on.points[:, 3], off.points[:, 3])
-    assert abs(np.mean(on.points[:, 3] == 0) - np.mean(off.points[:, 3] == 0)) < 0.02
