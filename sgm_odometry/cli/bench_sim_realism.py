@@ -224,6 +224,28 @@ def _relief(points: Any, train: Any) -> tuple[Any, Any, Any]:
     return relief[0], relief[1], project_labels(train, ri, fill=-1), ri.image[4]
 
 
+#: the road plane under the sensor (``_road_plane``): KITTI's HDL-64E sees it tilted, pitch +0.2..+0.95 deg and roll
+#: -0.4..-1.7 deg on the 9 labelled frames, 1.76-1.80 m below it
+_PLANE_KEYS = ("road_pitch_deg", "road_roll_deg", "road_height_m", "road_plane_residual_cm")
+
+
+def _road_plane(points: Any, train: Any, road_id: int = 9, min_points: int = 500) -> dict[str, float]:
+    """Least-squares plane z = a x + b y + c through the road points 3-25 m from the sensor: pitch atan(a) and
+    roll atan(b) [deg] (the ground rising forward / to the left in the LiDAR frame), the height c [m] at the sensor
+    and the plane's residual sd [cm]; NaN with fewer than ``min_points`` road points."""
+    import numpy as np
+
+    r = np.linalg.norm(points[:, :2], axis=1)
+    m = (train == road_id) & (r > 3.0) & (r < 25.0)
+    if np.count_nonzero(m) < min_points:
+        return {k: float("nan") for k in _PLANE_KEYS}
+    p = points[m, :3].astype(np.float64)
+    a = np.c_[p[:, 0], p[:, 1], np.ones(len(p))]
+    coef = np.linalg.lstsq(a, p[:, 2], rcond=None)[0]
+    return {"road_pitch_deg": float(np.degrees(np.arctan(coef[0]))), "road_roll_deg": float(np.degrees(np.arctan(coef[1]))),
+            "road_height_m": float(coef[2]), "road_plane_residual_cm": float(np.std(p[:, 2] - a @ coef) * 100.0)}
+
+
 def _stats(scan: Any, sem_cfg: Any, extract: Any) -> dict[str, Any]:
     import numpy as np
 
@@ -242,7 +264,7 @@ def _stats(scan: Any, sem_cfg: Any, extract: Any) -> dict[str, Any]:
         "pct_beyond_50m": 100.0 * float(np.mean(r > 50.0)), "range_max_m": float(r.max()),
         "intensity_mean": float(pts[:, 3].mean()), "class_fractions": per_class, "group_fractions": groups,
         "surface": _surface(pts, train, lm.train_names),
-    }
+    } | _road_plane(pts, train)
     if extract is not None:
         inst = extract(scan, sem_cfg)
         counts = np.bincount(inst.class_ids, minlength=len(inst.class_names)) if len(inst) else np.zeros(len(inst.class_names), int)
@@ -256,10 +278,13 @@ def _summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
     def agg(vals: list[float]) -> dict[str, float]:
         a = np.asarray(vals, dtype=float)
+        a = a[np.isfinite(a)]
+        if a.size == 0:
+            return {"mean": float("nan"), "min": float("nan"), "max": float("nan")}
         return {"mean": float(a.mean()), "min": float(a.min()), "max": float(a.max())}
 
     s: dict[str, Any] = {k: agg([r[k] for r in rows]) for k in ("points", "rings", "range_median_m", "pct_beyond_50m",
-                                                              "range_max_m", "intensity_mean")}
+                                                              "range_max_m", "intensity_mean", *_PLANE_KEYS)}
     s["group_fractions"] = {g: agg([r["group_fractions"][g] for r in rows]) for g in GROUPS}
     names = sorted({k for r in rows for k in r["class_fractions"]})
     s["class_fractions"] = {k: agg([r["class_fractions"].get(k, 0.0) for r in rows]) for k in names}
@@ -352,7 +377,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'figure':28s} {'real mean [min..max]':34s} {'sim mean [min..max]':34s} {'content':>8s}  ok")
     rows = [("points/scan", "points", ".0f", None), ("rings", "rings", ".0f", None),
             ("range median [m]", "range_median_m", ".1f", None), ("% points > 50 m", "pct_beyond_50m", ".2f", None),
-            ("range max [m]", "range_max_m", ".1f", None), ("intensity mean", "intensity_mean", ".3f", None)]
+            ("range max [m]", "range_max_m", ".1f", None), ("intensity mean", "intensity_mean", ".3f", None),
+            ("road plane pitch [deg]", "road_pitch_deg", ".2f", None), ("road plane roll [deg]", "road_roll_deg", ".2f", None),
+            ("road plane height [m]", "road_height_m", ".2f", None),
+            ("road plane residual [cm]", "road_plane_residual_cm", ".1f", None)]
     for label, key, fmt, sub in rows:
         ok = {"points": verdict["points_115k_130k"], "rings": verdict["rings_64"]}.get(key)
         print(f"{label:28s} {cell(real, key, fmt):34s} {cell(simu, key, fmt):34s} {'':>8s}  {'' if ok is None else ('yes' if ok else 'NO')}")

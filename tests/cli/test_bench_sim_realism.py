@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from sgm_odometry.cli import main
-from sgm_odometry.cli.bench_sim_realism import _intensity_correlation, _relief, _ring_intensity_step, _zero_after_zero
+from sgm_odometry.cli.bench_sim_realism import (
+    _intensity_correlation, _relief, _ring_intensity_step, _road_plane, _zero_after_zero,
+)
 from sgm_odometry.simulation.sensor import HDL64E_ELEVATIONS_DEG
 
 
@@ -88,3 +90,17 @@ def test_zero_after_zero_tells_clustered_dark_returns_from_independent_ones() ->
     patches = np.where(runs, 0.0, 0.3)
     assert _zero_after_zero(patches, mask) > 0.9
     assert np.isnan(_zero_after_zero(patches, np.zeros_like(mask)))
+
+
+def test_road_plane_reads_the_tilt_and_height_of_the_road_under_the_sensor() -> None:
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-25, 25, (4000, 2))
+    z = np.tan(np.radians(0.8)) * xy[:, 0] + np.tan(np.radians(-1.2)) * xy[:, 1] - 1.78 + rng.normal(0, 0.02, 4000)
+    pts = np.c_[xy, z, np.full(4000, 0.3)]
+    train = np.where(np.arange(4000) % 4 == 0, 11, 9)  # a quarter sidewalk: left out
+    train[(np.abs(xy[:, 0]) < 12) & (xy[:, 1] > 5)] = 11
+    pts[train == 11, 2] += 0.5
+    p = _road_plane(pts, train)
+    assert abs(p["road_pitch_deg"] - 0.8) < 0.05 and abs(p["road_roll_deg"] + 1.2) < 0.05
+    assert abs(p["road_height_m"] + 1.78) < 0.01 and abs(p["road_plane_residual_cm"] - 2.0) < 0.3
+    assert np.isnan(_road_plane(pts[:100], train[:100])["road_pitch_deg"])
