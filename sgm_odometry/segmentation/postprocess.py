@@ -135,14 +135,16 @@ def object_vote(xyz_m: NDArray[np.floating], labels: NDArray[np.integer], class_
     sel = np.flatnonzero(np.isin(lab, cls))
     if sel.size == 0 or cls.size < 2:
         return lab
-    probs = np.asarray(class_probs, dtype=np.float64)
+    probs = np.asarray(class_probs)
     if probs.shape != (sel.size, cls.size):
         raise ValueError(f"class_probs must be ({sel.size}, {cls.size}), got {probs.shape}")
     cluster = cluster_points(np.asarray(xyz_m, dtype=np.float32)[sel], np.zeros(sel.size, dtype=np.int64),
                              np.array([params.tolerance_m], dtype=np.float32))
     ok = cluster >= 0
-    n_clusters = int(cluster.max()) + 1 if np.any(ok) else 0
-    score = np.zeros((n_clusters, cls.size))
-    np.add.at(score, cluster[ok], probs[ok])
-    lab[sel[ok]] = cls[score.argmax(axis=1)][cluster[ok]]
+    if not np.any(ok):
+        return lab
+    cl = cluster[ok]
+    n_clusters = int(cl.max()) + 1
+    score = np.stack([np.bincount(cl, weights=probs[ok, j], minlength=n_clusters) for j in range(cls.size)], axis=1)
+    lab[sel[ok]] = cls[score.argmax(axis=1)][cl]
     return lab

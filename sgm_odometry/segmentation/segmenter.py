@@ -204,9 +204,12 @@ class Segmenter:
         self._running = (RunningIntensityMatcher(self.intensity_reference, bins=self.intensity_bins)
                          if self.intensity_reference is not None and intensity_mode == "quantile_running" else None)
         self.object_vote = object_vote if object_vote is not None and len(object_vote.classes) > 1 else None
+        self._vote_lut = np.zeros(64, dtype=bool)  # train id -> votes
+        if self.object_vote is not None:
+            self._vote_lut[list(self.object_vote.classes)] = True
         self._raw_lut = train_to_raw_lut()
         self.metadata: dict[str, Any] = {}
-        #: seconds of the last call per step: project, network, knn
+        #: seconds of the last call per step: project, intensity, network, knn, vote
         self.last_timing_s: dict[str, float] = {}
 
     def pixel_logits(self, rimg: RangeImage) -> NDArray[np.float32]:
@@ -250,13 +253,13 @@ class Segmenter:
         """Object vote over the voting classes; each point's class probabilities are its pixel's softmax."""
         assert self.object_vote is not None
         cls = np.asarray(self.object_vote.classes, dtype=np.int64)
-        sel = np.flatnonzero(np.isin(labels, cls))
+        sel = np.flatnonzero(self._vote_lut[labels])
         if sel.size == 0:
             return labels
-        lg = logits[:, rimg.rows[sel], rimg.cols[sel]].T.astype(np.float64)  # (M, n_classes); unlabelled is -inf
-        lg -= lg.max(axis=1, keepdims=True)
-        p = np.exp(lg)
-        probs = p[:, cls] / p.sum(axis=1, keepdims=True)
+        flat = rimg.rows[sel] * logits.shape[2] + rimg.cols[sel]
+        lg = logits[1:].reshape(logits.shape[0] - 1, -1)[:, flat]  # (n_classes - 1, M): unlabelled (-inf) left out
+        e = np.exp(lg - lg.max(axis=0, keepdims=True))
+        probs = (e[cls - 1] / e.sum(axis=0, keepdims=True)).T  # (M, len(cls))
         return object_vote(xyz_m, labels, probs, self.object_vote)
 
     def reset_intensity(self) -> None:

@@ -76,7 +76,7 @@ def test_weights_round_trip_and_predict_gives_raw_ids(tiny_weights: Path) -> Non
     assert lab.shape == (pts.shape[0],) and lab.dtype == np.uint32
     train = semantic_kitti().to_train(lab)
     assert (train >= 1).all()  # never 'unlabelled', always a raw id of a train class
-    assert set(seg.last_timing_s) == {"project", "intensity", "network", "knn"}
+    assert set(seg.last_timing_s) == {"project", "intensity", "network", "knn", "vote"}
     # same weights, same answer
     np.testing.assert_array_equal(make_segmenter(None, weights_path=tiny_weights).predict(pts), lab)
 
