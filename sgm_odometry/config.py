@@ -550,7 +550,7 @@ class SimulationConfig(_Strict):
     dark_return_runs: float = Field(
         0.2, ge=0.0, lt=1.0, description="share of the dark returns' randomness that belongs to the laser: dark returns "
         "(intensity 0) then also come in runs along a laser's sweep, as on real scans, where a 0 is followed by a 0 "
-        "along the ring more often than across rings (bench sim-realism's zero after zero; 0: off)"
+        "along the ring more often than across rings (bench sim-realism's zero after zero / zero below zero; 0: off)"
     )
     guard_rails: bool = Field(
         True, description="crash barriers (fence) at the road edge along stretches of country roads and suburban "

@@ -126,7 +126,7 @@ def smooth_field(points_world_m: NDArray[np.float64], scale_m: NDArray[np.floati
     return (0.85 * coarse + 0.5268 * fine) / _FIELD_SD  # weights: 0.85^2 + 0.5268^2 = 1
 
 
-def clustered_uniform(semantic_raw: NDArray[np.uint16], points_world_m: NDArray[np.float64], seed: int,
+def clustered_uniform(semantic_raw: NDArray[np.uint16], points_world_m: NDArray[np.float64] | None, seed: int,
                       rng: np.random.Generator, scale_m: float = DARK_PATCH_SCALE_M,
                       coherence: float = DARK_PATCH_COHERENCE, layer: int = 0,
                       laser_run: NDArray[np.floating] | None = None, run_share: float = 0.0) -> NDArray[np.float32]:
@@ -134,7 +134,8 @@ def clustered_uniform(semantic_raw: NDArray[np.uint16], points_world_m: NDArray[
     ``coherence`` x a smooth world-fixed field (:func:`smooth_field`, ``scale_m``, one per class) plus
     ``sqrt(1 - coherence^2)`` x per-return noise. Thresholded at a class's dark-return probability they keep
     that share of dark returns but put them in patches, as on real car paint (P(0) 0.53, and 0.87 next to a 0).
-    ``layer`` picks an independent set of fields (one per cause of dark returns).
+    ``layer`` picks an independent set of fields (one per cause of dark returns). With ``coherence`` 0 there is no
+    field and ``points_world_m`` (N, 3) may be None.
 
     ``laser_run`` (N,), unit normal per return (:func:`laser_run_normal`), takes ``run_share`` of the variance
     (the surface part the rest): dark returns then also come in runs along a laser's sweep.

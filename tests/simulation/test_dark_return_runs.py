@@ -33,7 +33,7 @@ def test_runs_cluster_thresholded_uniforms_along_rings_but_keep_the_share() -> N
     ring, col = np.meshgrid(np.arange(64), np.arange(1024), indexing="ij")
     run = laser_run_normal(ring.ravel(), col.ravel(), 64, 1024, 0.95, rng)
     sem = np.full(run.size, 50, np.uint16)
-    u = clustered_uniform(sem, None, 0, rng, coherence=0.0, laser_run=run, run_share=0.8).reshape(64, 1024)  # type: ignore[arg-type]
+    u = clustered_uniform(sem, None, 0, rng, coherence=0.0, laser_run=run, run_share=0.8).reshape(64, 1024)
     dark = u < 0.05
     mask = np.ones_like(dark)
     inten = np.where(dark, 0.0, 0.3)
