@@ -112,8 +112,18 @@ class ObjectVoteParams:
     tolerance_m: float = 0.5
 
 
+def vote_members(labels: NDArray[np.integer], classes: tuple[int, ...]) -> NDArray[np.int64]:
+    """(M,) indices of the points whose label (train id, (N,)) is one of ``classes``, in point order."""
+    lab = np.asarray(labels, dtype=np.int64)
+    if lab.size == 0 or not classes:
+        return np.zeros(0, dtype=np.int64)
+    lut = np.zeros(max(int(lab.max()), max(classes)) + 1, dtype=bool)
+    lut[list(classes)] = True
+    return np.flatnonzero(lut[lab])
+
+
 def object_vote(xyz_m: NDArray[np.floating], labels: NDArray[np.integer], class_probs: NDArray[np.floating],
-                params: ObjectVoteParams) -> NDArray[np.int64]:
+                params: ObjectVoteParams, members: NDArray[np.integer] | None = None) -> NDArray[np.int64]:
     """(N,) labels after an object vote: the points predicted as one of ``params.classes`` are clustered
     (Euclidean, ``tolerance_m``, all those classes together) and every cluster takes the class of ``classes``
     with the largest summed probability over its points.
@@ -127,12 +137,13 @@ def object_vote(xyz_m: NDArray[np.floating], labels: NDArray[np.integer], class_
         class_probs: (M, len(classes)) probability of each voting class at the M points whose label is one of
             ``classes``, in point order.
         params: the classes and the tolerance.
+        members: (M,) those points' indices when the caller has them (:func:`vote_members`).
     """
     from sgm_odometry.semantics.clustering import cluster_points
 
     lab = np.asarray(labels, dtype=np.int64).copy()
     cls = np.asarray(params.classes, dtype=np.int64)
-    sel = np.flatnonzero(np.isin(lab, cls))
+    sel = vote_members(lab, params.classes) if members is None else np.asarray(members, dtype=np.int64)
     if sel.size == 0 or cls.size < 2:
         return lab
     probs = np.asarray(class_probs)

@@ -30,7 +30,7 @@ from sgm_odometry.errors import ModelError
 from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.segmentation.intensity import DEFAULT_BINS, MODES, RunningIntensityMatcher, match_intensities
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec, fuse_batchnorm
-from sgm_odometry.segmentation.postprocess import KnnParams, ObjectVoteParams, knn_labels, object_vote
+from sgm_odometry.segmentation.postprocess import KnnParams, ObjectVoteParams, knn_labels, object_vote, vote_members
 from sgm_odometry.segmentation.projection import ProjectionParams, RangeImage, project, range_second_difference
 
 log = logging.getLogger(__name__)
@@ -204,9 +204,6 @@ class Segmenter:
         self._running = (RunningIntensityMatcher(self.intensity_reference, bins=self.intensity_bins)
                          if self.intensity_reference is not None and intensity_mode == "quantile_running" else None)
         self.object_vote = object_vote if object_vote is not None and len(object_vote.classes) > 1 else None
-        self._vote_lut = np.zeros(64, dtype=bool)  # train id -> votes
-        if self.object_vote is not None:
-            self._vote_lut[list(self.object_vote.classes)] = True
         self._raw_lut = train_to_raw_lut()
         self.metadata: dict[str, Any] = {}
         #: seconds of the last call per step: project, intensity, network, knn, vote
@@ -253,14 +250,14 @@ class Segmenter:
         """Object vote over the voting classes; each point's class probabilities are its pixel's softmax."""
         assert self.object_vote is not None
         cls = np.asarray(self.object_vote.classes, dtype=np.int64)
-        sel = np.flatnonzero(self._vote_lut[labels])
+        sel = vote_members(labels, self.object_vote.classes)
         if sel.size == 0:
             return labels
         flat = rimg.rows[sel] * logits.shape[2] + rimg.cols[sel]
         lg = logits[1:].reshape(logits.shape[0] - 1, -1)[:, flat]  # (n_classes - 1, M): unlabelled (-inf) left out
         e = np.exp(lg - lg.max(axis=0, keepdims=True))
         probs = (e[cls - 1] / e.sum(axis=0, keepdims=True)).T  # (M, len(cls))
-        return object_vote(xyz_m, labels, probs, self.object_vote)
+        return object_vote(xyz_m, labels, probs, self.object_vote, members=sel)
 
     def reset_intensity(self) -> None:
         """Start a new running intensity estimate (mode quantile_running; call it between recordings)."""
