@@ -250,7 +250,8 @@ simulation:
   ring_range_bias_sigma_m: 0.035
   dropout_prob: 0.005
   detection_range_m: 62.0
-  foliage_depth_m: 0.08
+  foliage_depth_m: 0.14
+  foliage_run_share: 0.85
   grass_depth_m: 0.015
   mesh_depth_m: 0.03
   facade_windows: true
@@ -266,6 +267,7 @@ simulation:
   dark_return_runs: 0.2
   guard_rails: true
   kerb_variety: true
+  lumpy_hedges: true
   ray_threads: 0
 training:
   seed: 0

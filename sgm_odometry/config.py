@@ -493,8 +493,13 @@ class SimulationConfig(_Strict):
     dropout_prob: float = Field(0.005, ge=0.0, lt=1.0, description="random loss of returns")
     detection_range_m: float = Field(62.0, gt=0.0, description="range of 50 % detection for reflectivity 0.3 head-on")
     foliage_depth_m: float = Field(
-        0.08, ge=0.0, le=1.0, description="vegetation returns come from an exponential depth of this mean inside the "
-        "foliage (rough leaf volumes, not surfaces; 0: off)"
+        0.14, ge=0.0, le=1.0, description="vegetation returns come from an exponential depth of this mean inside the "
+        "foliage (rough leaf volumes, not surfaces; 0: off; session 16: 0.08)"
+    )
+    foliage_run_share: float = Field(
+        0.85, ge=0.0, lt=1.0, description="share of the foliage depth's randomness that follows each laser's sweep "
+        "(correlated from one firing to the next), so vegetation is smoother along a ring than across rings, as "
+        "real vegetation reads (bench sim-realism's relief rows; 0: one independent depth per return, session 16)"
     )
     grass_depth_m: float = Field(
         0.015, ge=0.0, le=0.2, description="terrain (grass) returns come from an exponential depth of this mean below "
@@ -559,6 +564,10 @@ class SimulationConfig(_Strict):
     kerb_variety: bool = Field(
         True, description="kerbs of 8-16 cm and sidewalks flush with the road on about a fifth of the streets (off: a "
         "12 cm kerb everywhere)"
+    )
+    lumpy_hedges: bool = Field(
+        True, description="hedges are rows of irregular lumps with uneven sides and top, as real ones read (bench "
+        "sim-realism's vegetation relief across rings), instead of flat boxes (off: session 16)"
     )
     ray_threads: int = Field(0, ge=0, description="ray-casting threads (0: all cores)")
 

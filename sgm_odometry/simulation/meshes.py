@@ -164,6 +164,37 @@ def ellipsoids(center: NDArray[np.float64], radii: NDArray[np.float64], yaw_rad:
     return mb
 
 
+def hedges(bottom_center: NDArray[np.float64], size_lwh: NDArray[np.float64], yaw_rad: NDArray[np.float64],
+           semantic: int, instance: NDArray[np.integer] | int, reflectivity: NDArray[np.floating] | float,
+           rng: np.random.Generator, lump_m: float = 0.8, roughness: float = 0.25) -> MeshBatch:
+    """M hedges as rows of overlapping irregular ellipsoids (lumps about ``lump_m`` long), not flat boxes.
+
+    bottom_center (M,3), size_lwh (M,3) length along yaw x width x height [m], yaw (M,), instance and reflectivity
+    scalars or (M,). Each lump's centre, radii and height vary by 10-20 %, so the sides and the top are uneven
+    along the hedge (real hedges read 8-9 cm of range relief across rings, flat boxes half that) and the hedge
+    narrows near the ground.
+    """
+    m = bottom_center.shape[0]
+    if m == 0:
+        return MeshBatch.empty()
+    length, width, height = size_lwh[:, 0], size_lwh[:, 1], size_lwh[:, 2]
+    n = np.maximum(2, np.ceil(length / lump_m)).astype(np.int64)
+    owner = np.repeat(np.arange(m), n)
+    k = np.arange(owner.size) - np.repeat(np.cumsum(n) - n, n)  # lump index within its hedge
+    step = length[owner] / n[owner]
+    t = (k + 0.5) * step - 0.5 * length[owner] + rng.uniform(-0.15, 0.15, owner.size) * step  # along the hedge
+    off = rng.uniform(-0.08, 0.08, owner.size) * width[owner]  # across it
+    c, s = np.cos(yaw_rad[owner]), np.sin(yaw_rad[owner])
+    z_c = bottom_center[owner, 2] + height[owner] * rng.uniform(0.42, 0.52, owner.size)
+    centre = np.c_[bottom_center[owner, 0] + c * t - s * off, bottom_center[owner, 1] + s * t + c * off, z_c]
+    radii = np.c_[0.75 * step * rng.uniform(0.9, 1.25, owner.size),
+                  0.5 * width[owner] * rng.uniform(0.85, 1.2, owner.size),
+                  (bottom_center[owner, 2] + height[owner] - z_c) * rng.uniform(0.9, 1.1, owner.size)]
+    pick = lambda a: np.broadcast_to(np.asarray(a), (m,))[owner]  # noqa: E731
+    return ellipsoids(centre, radii, yaw_rad[owner], semantic, pick(instance), pick(reflectivity), rng,
+                      roughness=roughness)
+
+
 def grid(x0: float, y0: float, size_m: float, step_m: float, height_fn) -> MeshBatch:  # type: ignore[no-untyped-def]
     """A square height-field mesh from (x0, y0) with side ``size_m``; ``height_fn(xy (K,2)) -> z (K,)``."""
     n = int(round(size_m / step_m))

@@ -190,6 +190,11 @@ def intensity_from_reflectivity(
     return np.round(np.clip(val, 0.0, 0.99), 2).astype(np.float32)
 
 
+#: correlation of the foliage depth between consecutive firings of one laser (its share is SimSettings'
+#: ``foliage_run_share``): real vegetation reads 3.8 cm of range relief along a ring and 8.5 cm across rings
+FOLIAGE_RUN_STEP_CORR = 0.95
+
+
 def foliage_depth(n: int, mean_m: float, rng: np.random.Generator) -> NDArray[np.float32]:
     """(n,) extra range [m] of returns from foliage: rays enter a crown or hedge before a leaf returns them.
 
@@ -199,3 +204,12 @@ def foliage_depth(n: int, mean_m: float, rng: np.random.Generator) -> NDArray[np
     if mean_m <= 0 or n == 0:
         return np.zeros(n, dtype=np.float32)
     return rng.exponential(mean_m, n).astype(np.float32)
+
+
+def foliage_depth_from_normal(z: NDArray[np.floating], mean_m: float) -> NDArray[np.float32]:
+    """(N,) exponential foliage depth [m] of mean ``mean_m`` from (N,) unit normal draws ``z`` (through the normal
+    CDF): correlated draws give correlated depths, each still exponential."""
+    from scipy.special import ndtr
+
+    u = np.minimum(ndtr(np.asarray(z, dtype=np.float64)), 1.0 - 1e-9)
+    return (-float(mean_m) * np.log1p(-u)).astype(np.float32)

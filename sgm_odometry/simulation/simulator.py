@@ -27,10 +27,12 @@ from sgm_odometry.simulation.meshes import GROUND, MeshBatch
 from sgm_odometry.simulation.routes import FRAME_DT_S, Route
 from sgm_odometry.simulation.sensor import (
     GLASS_RETURN_PROB,
+    FOLIAGE_RUN_STEP_CORR,
     MESH_FENCE_RETURN_PROB,
     HDL64E,
     detection_mask,
     foliage_depth,
+    foliage_depth_from_normal,
     intensity_from_reflectivity,
     jitter_directions,
     ray_grid,
@@ -67,7 +69,7 @@ class SimSettings:
     ring_range_bias_sigma_m: float = 0.035
     dropout_prob: float = 0.005
     detection_range_m: float = 62.0
-    foliage_depth_m: float = 0.08
+    foliage_depth_m: float = 0.14
     grass_depth_m: float = 0.015
     mesh_depth_m: float = 0.03
     facade_windows: bool = True
@@ -83,6 +85,8 @@ class SimSettings:
     dark_return_runs: float = 0.2
     guard_rails: bool = True
     kerb_variety: bool = True
+    lumpy_hedges: bool = True
+    foliage_run_share: float = 0.85
     ray_threads: int = 0
 
     @staticmethod
@@ -198,7 +202,8 @@ class LidarSimulator:
                                       lane_offset_m=s.lane_offset_m, guard_rails=s.guard_rails,
                                       kerb_variety=s.kerb_variety)
             self._world = World(road, self.seed, tile_size_m=s.tile_size_m, tile_cache=s.tile_cache,
-                                stuff_instance_ids=s.stuff_instance_ids, moving_objects=s.moving_objects)
+                                stuff_instance_ids=s.stuff_instance_ids, moving_objects=s.moving_objects,
+                                lumpy_hedges=s.lumpy_hedges)
             p = self.route.T_world_lidar[:, :2, 3]
             self._route_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
         return self._world
@@ -331,7 +336,14 @@ class LidarSimulator:
             t[mesh] += foliage_depth(mesh.size, self.settings.mesh_depth_m, rng)
         if self.settings.foliage_depth_m > 0:  # leaf volumes return from inside, not from a surface
             veg = np.flatnonzero(sem_v == VEGETATION)
-            t[veg] += foliage_depth(veg.size, self.settings.foliage_depth_m, rng)
+            share = self.settings.foliage_run_share
+            if share > 0 and veg.size:  # part of the depth follows the laser's sweep: smooth along a ring
+                run = laser_run_normal(ring[idx[veg]], column[idx[veg]], self.sensor.n_rings, self.sensor.n_columns,
+                                       FOLIAGE_RUN_STEP_CORR, rng)
+                z = np.sqrt(1.0 - share) * rng.standard_normal(veg.size) + np.sqrt(share) * run
+                t[veg] += foliage_depth_from_normal(z, self.settings.foliage_depth_m)
+            else:
+                t[veg] += foliage_depth(veg.size, self.settings.foliage_depth_m, rng)
         if self.settings.grass_depth_m > 0:  # grass blades end at random heights below the top: a depth normal to the ground
             grass = np.flatnonzero(sem_v == TERRAIN)
             t[grass] += foliage_depth(grass.size, self.settings.grass_depth_m, rng) / np.maximum(cos_inc[grass], 0.1)

@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from sgm_odometry.simulation.meshes import BOX_PLUS_X_FACE, GROUND, MeshBatch, boxes, cylinders, ellipsoids, grid
+from sgm_odometry.simulation.meshes import BOX_PLUS_X_FACE, GROUND, MeshBatch, boxes, cylinders, ellipsoids, grid, hedges
 
 log = logging.getLogger(__name__)
 
@@ -415,11 +415,13 @@ class World:
         raster_res_m: ground-label raster resolution [m].
         stuff_instance_ids: give buildings, fences, vegetation, trunks, poles and signs instance ids too
             (SemanticKITTI gives ids to vehicles and people only).
+        moving_objects: traffic and pedestrians that move between scans.
+        lumpy_hedges: hedges as rows of irregular lumps (:func:`hedges`) instead of flat boxes.
     """
 
     def __init__(self, road: RoadNetwork, seed: int, tile_size_m: float = 40.0, raster_res_m: float = 0.2,
                  ground_step_m: float = 2.0, tile_cache: int = 96, stuff_instance_ids: bool = True,
-                 moving_objects: bool = True) -> None:
+                 moving_objects: bool = True, lumpy_hedges: bool = False) -> None:
         self.road = road
         self.seed = int(seed)
         self.tile_size_m = float(tile_size_m)
@@ -428,6 +430,7 @@ class World:
         self.tile_cache = int(tile_cache)
         self.stuff_instance_ids = stuff_instance_ids
         self.moving_objects = moving_objects
+        self.lumpy_hedges = lumpy_hedges
         self._tiles: OrderedDict[tuple[int, int], Tile] = OrderedDict()
         self._movers: dict[int, dict[str, NDArray[np.float64]]] = {}
         self._rail_lines = self._rail_polylines()
@@ -632,6 +635,10 @@ class World:
             return boxes(np.c_[p.xy, z_t], np.c_[length, thick, h], p.yaw, FENCE, self._sid(ids), refl)
         if name == "hedge":
             length, h, w = 4 + 7 * u[:, 0], 1.1 + 1.1 * u[:, 1], 0.8 + 0.6 * u[:, 2]
+            if self.lumpy_hedges and m:  # own draws, so the other layers' meshes do not change with the switch
+                lumps = np.random.default_rng([self.seed, 79, int(ids[0])])
+                return hedges(np.c_[p.xy, z_t], np.c_[length, w, h], p.yaw, VEGETATION, self._sid(ids),
+                              REFLECTIVITY[VEGETATION] * refl_jit, lumps)
             return boxes(np.c_[p.xy, z_t], np.c_[length, w, h], p.yaw, VEGETATION, self._sid(ids), REFLECTIVITY[VEGETATION] * refl_jit)
         if name in ("street_tree", "garden_tree", "wood", "treeline", "far_trees"):
             trunk_h = 1.3 + 1.7 * u[:, 0]
