@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "train": ("cmd_train", "train the DeepSGM matcher (or the segmenter)"),
     "segment": ("cmd_segment", "label bare scans with the built-in range-image segmenter (SemanticKITTI .label files)"),
     "bench": ("cmd_bench", "benchmarks: instances, pairs, slam, sim-realism"),
+    "cache": ("cmd_cache", "list the training caches; --prune removes the stale ones (built by an older simulator)"),
     "dump-config": ("cmd_dump_config", "print the resolved configuration (defaults merged with --config)"),
 }
 

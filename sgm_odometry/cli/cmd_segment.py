@@ -14,7 +14,9 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from sgm_odometry.cli.common import add_config_option, add_json_option, load_config_arg, write_json
+from sgm_odometry.cli.common import (
+    add_config_option, add_json_option, load_config_arg, stale_cache_note, write_json,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -101,6 +103,8 @@ def run_train_segmenter(args: argparse.Namespace, cfg: Any, poses_dir: Path | No
               f"val mIoU instance classes {rec['val_miou_instance']:.3f}  all present {rec['val_miou_all']:.3f}  "
               f"({rec['train_s'] + rec['val_s']:.0f} s, total {rec['elapsed_s'] / 60:.1f} min)", flush=True)
 
+    if args.cache is None and (note := stale_cache_note()):
+        print(note)
     res, data = train_from_config(cfg, source, args.out, resume=args.resume, epochs=args.epochs, seed=args.seed,
                                   max_minutes=args.max_minutes, cache_root=args.cache,
                                   train_sequences=args.train_sequences, val_sequences=args.val_sequences,

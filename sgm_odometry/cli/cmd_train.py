@@ -14,7 +14,7 @@ import argparse
 import os
 from pathlib import Path
 
-from sgm_odometry.cli.common import add_config_option, add_json_option, load_config_arg, write_json
+from sgm_odometry.cli.common import add_config_option, add_json_option, load_config_arg, stale_cache_note, write_json
 
 POSES_ENV = "SGM_ODOMETRY_KITTI_POSES"
 
@@ -111,6 +111,8 @@ def run(args: argparse.Namespace) -> int:
                             f"or set ${POSES_ENV}, or train on data with --data ROOT")
         spec = DataSpec("simulate", poses_dir=Path(poses))
         data_desc = {"kind": "simulate", "poses_dir": str(poses)}
+    if args.cache is None and (note := stale_cache_note()):
+        print(note)
     t0 = time.perf_counter()
     train = load_sequences(spec, tc.train_sequences, cfg, seed, args.cache)
     val = load_sequences(spec, tc.val_sequences, cfg, seed, args.cache)

@@ -55,3 +55,19 @@ def not_available(command: str, issue: int, what: str) -> int:
     where = f" (tracked in issue {issue})" if issue else ""
     print(f"sgm-odometry {command}: not available yet: {what}{where}.", file=sys.stderr)
     return 3
+
+
+def stale_cache_note(min_bytes: int = 1_000_000_000) -> str | None:
+    """One line about stale training caches under the default cache root (see ``sgm-odometry cache``), or None
+    when they take less than ``min_bytes``."""
+    from sgm_odometry.cache_store import cache_home, list_caches, prunable
+
+    try:
+        stale = prunable(list_caches())
+    except OSError:  # an unreadable cache folder must not stop a training
+        return None
+    size = sum(e.size_bytes for e in stale)
+    if size < min_bytes:
+        return None
+    return (f"note: {size / 1e9:.1f} GB of stale training caches under {cache_home()} (built by an older simulator); "
+            "`sgm-odometry cache --prune` removes them")
