@@ -69,6 +69,7 @@ def _status(meta_path: Path, simulator_code: str) -> str:
 
 
 def _size_and_time(folder: Path) -> tuple[int, float]:
+    """Bytes under ``folder`` and its newest modification time; raises OSError when the folder is gone."""
     size, newest = 0, folder.stat().st_mtime
     for p in folder.rglob("*"):
         try:
@@ -103,7 +104,10 @@ def list_caches(root: Path | None = None, simulator_code: str | None = None,
         if not base.is_dir():
             continue
         for folder in sorted(p for p in base.iterdir() if p.is_dir()):
-            size, modified = _size_and_time(folder)
+            try:
+                size, modified = _size_and_time(folder)
+            except OSError:  # removed while we list (another prune, a finished rebuild)
+                continue
             status = _status(folder / meta_name, simulator_code)
             if status == "unreadable" and now_s - modified < BUILDING_S:
                 status = "building"
@@ -116,11 +120,14 @@ def prunable(entries: Iterable[CacheEntry]) -> list[CacheEntry]:
     return [e for e in entries if e.status in PRUNABLE]
 
 
-def remove_caches(entries: Iterable[CacheEntry]) -> int:
-    """Delete the given cache folders; returns the bytes freed. A folder that is already gone is skipped."""
-    freed = 0
+def remove_caches(entries: Iterable[CacheEntry]) -> tuple[int, list[Path]]:
+    """Delete the given cache folders: (bytes freed, folders that could not be removed). A folder that is already
+    gone counts as removed."""
+    freed, failed = 0, []
     for e in entries:
-        if e.path.is_dir():
-            shutil.rmtree(e.path, ignore_errors=True)
+        shutil.rmtree(e.path, ignore_errors=True)
+        if e.path.exists():
+            failed.append(e.path)
+        else:
             freed += e.size_bytes
-    return freed
+    return freed, failed

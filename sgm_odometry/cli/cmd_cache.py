@@ -54,12 +54,15 @@ def run(args: argparse.Namespace) -> int:
         doomed = prunable(entries)
     elif args.clear:
         doomed = [e for e in entries if e.status != "building"]
-    freed = remove_caches(doomed)
+    freed, failed = remove_caches(doomed)
     if args.prune or args.clear:
-        print(f"removed {len(doomed)} folders, freed {_gb(freed)}")
+        print(f"removed {len(doomed) - len(failed)} folders, freed {_gb(freed)}")
+        for path in failed:
+            print(f"could not remove {path} (permissions?): delete it by hand")
     elif prunable(entries):
-        print("`sgm-odometry cache --prune` removes the stale ones")
-    write_json(args.json, {"root": str(root), "removed": [str(e.path) for e in doomed], "freed_bytes": freed,
-                      "entries": [{"kind": e.kind, "path": str(e.path), "size_bytes": e.size_bytes,
-                                   "modified_s": e.modified_s, "status": e.status} for e in entries]})
+        print("`sgm-odometry cache --prune` removes the stale and unreadable ones")
+    write_json(args.json, {"root": str(root), "removed": [str(e.path) for e in doomed if e.path not in failed],
+                           "not_removed": [str(p) for p in failed], "freed_bytes": freed,
+                           "entries": [{"kind": e.kind, "path": str(e.path), "size_bytes": e.size_bytes,
+                                        "modified_s": e.modified_s, "status": e.status} for e in entries]})
     return 0

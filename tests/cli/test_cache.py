@@ -50,7 +50,7 @@ def test_cli_prune_removes_only_stale_and_broken_folders(tmp_path: Path, capsys)
     t = _tree(tmp_path)
     assert main(["cache", "--root", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "stale: 2 folders" in out and "--prune" in out
+    assert "stale: 2 folders" in out and "--prune removes" in out
     assert all(p.is_dir() for p in t.values())  # listing removes nothing
     assert main(["cache", "--root", str(tmp_path), "--prune", "--json", str(tmp_path / "c.json")]) == 0
     assert "removed 3 folders" in capsys.readouterr().out
@@ -64,3 +64,14 @@ def test_cli_prune_removes_only_stale_and_broken_folders(tmp_path: Path, capsys)
 def test_cli_on_a_missing_root_says_so(tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
     assert main(["cache", "--root", str(tmp_path / "none")]) == 0
     assert "no training caches" in capsys.readouterr().out
+
+
+def test_a_folder_that_cannot_be_removed_is_reported(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    import shutil
+
+    from sgm_odometry.cache_store import remove_caches
+
+    t = _tree(tmp_path)
+    monkeypatch.setattr(shutil, "rmtree", lambda *a, **k: None)  # e.g. no write permission on the parent
+    freed, failed = remove_caches(prunable(list_caches(tmp_path)))
+    assert freed == 0 and set(failed) == {t["stale"], t["broken"], t["inst_stale"]}
