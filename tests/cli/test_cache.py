@@ -50,7 +50,7 @@ def test_cli_prune_removes_only_stale_and_broken_folders(tmp_path: Path, capsys)
     t = _tree(tmp_path)
     assert main(["cache", "--root", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "stale: 2 folders" in out and "--prune removes" in out
+    assert "stale: 2 folders" in out and "--prune` removes" in out
     assert all(p.is_dir() for p in t.values())  # listing removes nothing
     assert main(["cache", "--root", str(tmp_path), "--prune", "--json", str(tmp_path / "c.json")]) == 0
     assert "removed 3 folders" in capsys.readouterr().out
