@@ -20,7 +20,8 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-#: sub-folder -> the JSON file that describes each of its caches
+#: sub-folder -> the JSON file that describes each of its caches (the roots of
+#: ``segmentation.training.default_cache_root`` and ``matching.pair_dataset.default_cache_root``)
 CACHE_KINDS: dict[str, str] = {"segmentation": "meta.json", "instances": "source.json"}
 #: a folder without a readable description that changed this recently [s] counts as being built
 BUILDING_S = 3600.0

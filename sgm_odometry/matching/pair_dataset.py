@@ -57,8 +57,9 @@ class FrameSource(Protocol):
 
 def default_cache_root() -> Path:
     """``$XDG_CACHE_HOME/sgm-odometry/instances`` (default ``~/.cache/sgm-odometry/instances``)."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "sgm-odometry" / "instances"
+    from sgm_odometry.cache_store import cache_home
+
+    return cache_home() / "instances"
 
 
 def cache_key(source: dict[str, Any], semantics: Any) -> str:

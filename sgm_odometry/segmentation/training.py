@@ -408,10 +408,10 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
 
 
 def default_cache_root() -> Path:
-    import os
+    """``$XDG_CACHE_HOME/sgm-odometry/segmentation`` (default ``~/.cache/sgm-odometry/segmentation``)."""
+    from sgm_odometry.cache_store import cache_home
 
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "sgm-odometry" / "segmentation"
+    return cache_home() / "segmentation"
 
 
 def train_from_config(config: Any, source: Any, out_dir: Path | str, *, resume: bool = False, epochs: int | None = None,
