@@ -268,6 +268,8 @@ simulation:
   guard_rails: true
   kerb_variety: true
   lumpy_hedges: true
+  front_gardens: true
+  picket_fences: true
   ray_threads: 0
 training:
   seed: 0
@@ -365,6 +367,7 @@ segmentation:
     crop_width: 512
     lr: 0.003
     lovasz_weight: 1.0
+    rare_class_crops: 0.5
     max_dropout: 0.1
     flip_y_prob: 0.5
     intensity_scale: 0.0

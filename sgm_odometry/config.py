@@ -569,6 +569,15 @@ class SimulationConfig(_Strict):
         True, description="hedges are rows of irregular lumps with uneven sides and top, as real ones read (bench "
         "sim-realism's vegetation relief across rings), instead of flat boxes (off: session 16)"
     )
+    front_gardens: bool = Field(
+        True, description="houses stand 2.5-9.5 m behind the sidewalk instead of 2.5-5.5 m: deeper lawns behind the "
+        "garden fences (off: session 17)"
+    )
+    picket_fences: bool = Field(
+        True, description="half the low garden fences are railings or picket fences that the rays see through, and "
+        "60 % of see-through fences return by their slat pattern (pitch 8-22 cm) instead of one draw per ray, as "
+        "the railing on KITTI 07 reads (off: session 17)"
+    )
     ray_threads: int = Field(0, ge=0, description="ray-casting threads (0: all cores)")
 
 
@@ -673,6 +682,10 @@ class SegmentationTrainingConfig(_Strict):
     crop_width: int = Field(512, ge=16, description="training crops are this many columns wide")
     lr: float = Field(3e-3, gt=0.0, description="peak AdamW learning rate (cosine schedule)")
     lovasz_weight: float = Field(1.0, ge=0.0, description="weight of the Lovasz-softmax loss added to weighted CE (0: off)")
+    rare_class_crops: float = Field(
+        0.5, ge=0.0, le=1.0, description="share of the training crops centred on an instance class drawn with "
+        "probability ~ 1 / sqrt(pixel frequency), in a frame that holds it (rare-class sampling; 0: crops anywhere, v1-v13)"
+    )
     max_dropout: float = Field(0.1, ge=0.0, lt=1.0, description="a fraction uniform in [0, max] of the pixels is blanked")
     flip_y_prob: float = Field(0.5, ge=0.0, le=1.0, description="probability of mirroring a crop (y -> -y)")
     intensity_scale: float = Field(

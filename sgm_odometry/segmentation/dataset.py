@@ -36,7 +36,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -152,6 +152,47 @@ def pixel_counts(seqs: Iterable[CachedSequence]) -> NDArray[np.int64]:
 
 
 @dataclass(frozen=True)
+class RareClassIndex:
+    """Where the rare classes are, for crops centred on them (rare-class sampling, as DAFormer's RCS).
+
+    Attributes:
+        classes: (C,) train ids that can be drawn.
+        probs: (C,) their draw probabilities (inverse square root of their pixel frequency, normalised).
+        frames: per class, (K, 2) int64 rows (sequence index, frame index) of the frames holding it.
+    """
+
+    classes: NDArray[np.int64]
+    probs: NDArray[np.float64]
+    frames: tuple[NDArray[np.int64], ...]
+
+    def draw(self, rng: np.random.Generator) -> tuple[int, int, int]:
+        """A class, then a frame holding it: (train id, sequence index, frame index)."""
+        j = int(rng.choice(self.classes.size, p=self.probs))
+        si, fi = self.frames[j][int(rng.integers(self.frames[j].shape[0]))]
+        return int(self.classes[j]), int(si), int(fi)
+
+
+def rare_class_index(seqs: Sequence[CachedSequence], class_ids: Sequence[int], min_pixels: int = 20) -> RareClassIndex | None:
+    """Index the frames of ``seqs`` that hold at least ``min_pixels`` pixels of each of ``class_ids``;
+    None when no class is found anywhere."""
+    per_frame = []
+    for si, s in enumerate(seqs):
+        for fi in range(len(s)):
+            per_frame.append((si, fi, np.bincount(np.asarray(s.labels[fi]).ravel(), minlength=N_TRAIN_CLASSES)[:N_TRAIN_CLASSES]))
+    if not per_frame:
+        return None
+    counts = np.stack([c for _, _, c in per_frame])  # (F, 20)
+    where = np.array([(si, fi) for si, fi, _ in per_frame], dtype=np.int64)
+    keep = [c for c in class_ids if 0 < c < N_TRAIN_CLASSES and np.any(counts[:, c] >= min_pixels)]
+    if not keep:
+        return None
+    cls = np.asarray(keep, dtype=np.int64)
+    freq = counts[:, cls].sum(0) / max(1, counts[:, 1:].sum())
+    p = 1.0 / np.sqrt(np.maximum(freq, 1e-12))
+    return RareClassIndex(cls, p / p.sum(), tuple(where[counts[:, c] >= min_pixels] for c in cls))
+
+
+@dataclass(frozen=True)
 class AugmentSettings:
     """Augmentation of a training crop (see the module docstring)."""
 
@@ -218,8 +259,12 @@ def _geometric_jitter(img: NDArray[np.float32], rng: np.random.Generator, aug: A
 
 def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.random.Generator,
             aug: AugmentSettings, intensity_reference: NDArray[np.floating] | None = None,
-            intensity_source: NDArray[np.floating] | None = None) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
+            intensity_source: NDArray[np.floating] | None = None,
+            centre_class: int | None = None) -> tuple[NDArray[np.float32], NDArray[np.int64]]:
     """One augmented crop: image (5, H, W) -> (5, H, crop_width) float32, label (H, W) -> (H, crop_width) int64.
+
+    ``centre_class``: the crop holds a random column of this train id (at a random place in the crop) where the
+    augmented image still has it; otherwise, and by default, the crop is anywhere.
 
     ``intensity_reference`` (Q,): histogram-match the full image's intensities onto it first (mode quantile;
     with ``intensity_source``, the sequence's quantile function, mode quantile_running).
@@ -275,7 +320,11 @@ def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.ran
         lab[drop] = 0
     cw = min(int(aug.crop_width), w)
     if cw < w:
-        c0 = int(rng.integers(0, w - cw + 1))
+        cols = np.flatnonzero((lab == centre_class).any(axis=0)) if centre_class is not None else np.zeros(0, np.int64)
+        if cols.size:
+            c0 = int(np.clip(int(rng.choice(cols)) - int(rng.integers(cw // 8, cw - cw // 8)), 0, w - cw))
+        else:
+            c0 = int(rng.integers(0, w - cw + 1))
         img = img[:, :, c0:c0 + cw]
         lab = lab[:, c0:c0 + cw]
     return np.ascontiguousarray(img), np.ascontiguousarray(lab)

@@ -4,7 +4,9 @@ Loss: class-weighted cross-entropy (weights ``1 / sqrt(frequency)`` of the label
 to mean 1 over the classes present; class 0 = unlabelled is ignored) plus the Lovasz-softmax loss (Berman et
 al. 2018, the convex surrogate of the per-class Jaccard index), as SalsaNext does. Crops are augmented (see
 :mod:`sgm_odometry.segmentation.dataset`). The learning rate follows a cosine schedule over the larger of the
-epoch progress and the time-budget progress, so a budget-limited run still anneals.
+epoch progress and the time-budget progress, so a budget-limited run still anneals. ``rare_class_crops``: that share
+of the crops is centred on a class drawn with probability ~ 1 / sqrt(pixel frequency) among the instance classes,
+in a frame that holds it (rare-class sampling, as DAFormer's RCS), so other-vehicle, poles and signs are seen often.
 
 Writes into ``out_dir``: ``checkpoint.pt`` (every epoch; resume continues from it), ``segmenter.pt`` (best
 epoch by validation mIoU over the instance classes, loadable by :func:`~sgm_odometry.segmentation.segmenter.load_weights`),
@@ -39,7 +41,14 @@ from numpy.typing import NDArray
 
 from sgm_odometry.errors import ConfigError, ModelError
 from sgm_odometry.labelmap import semantic_kitti
-from sgm_odometry.segmentation.dataset import N_TRAIN_CLASSES, AugmentSettings, CachedSequence, augment, pixel_counts
+from sgm_odometry.segmentation.dataset import (
+    N_TRAIN_CLASSES,
+    AugmentSettings,
+    CachedSequence,
+    augment,
+    pixel_counts,
+    rare_class_index,
+)
 from sgm_odometry.segmentation.intensity import MODES, normalise_image_intensity, reference_quantiles, sequence_quantiles
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec, grow_from
 from sgm_odometry.segmentation.projection import ProjectionParams
@@ -63,6 +72,7 @@ class TrainSettings:
     max_minutes: float = 0.0
     threads: int = 1
     seed: int = 0
+    rare_class_crops: float = 0.0
     augment: AugmentSettings = field(default_factory=AugmentSettings)
 
 
@@ -327,6 +337,7 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
     if sizes.sum() == 0:
         raise ModelError("no training frames")
     seq_p = sizes / sizes.sum()
+    rare = rare_class_index(train, instance_ids) if st.rare_class_crops > 0 else None
     t_start = time.perf_counter()
     budget_s = st.max_minutes * 60.0
     stopped = False
@@ -346,10 +357,14 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
                 g["lr"] = st.lr * _lr_factor(step, progress, st.warmup_steps)
             imgs, labs = [], []
             for _b in range(st.batch_size):
-                si = int(rng.choice(len(train), p=seq_p))
+                centre: int | None = None
+                if rare is not None and rng.random() < st.rare_class_crops:
+                    centre, si, i = rare.draw(rng)
+                else:
+                    si = int(rng.choice(len(train), p=seq_p))
+                    i = int(rng.integers(len(train[si])))
                 s = train[si]
-                i = int(rng.integers(len(s)))
-                im, lb = augment(s.images[i], s.labels[i], rng, st.augment, iref, src_train[si])
+                im, lb = augment(s.images[i], s.labels[i], rng, st.augment, iref, src_train[si], centre_class=centre)
                 imgs.append(im)
                 labs.append(lb)
             x = np.stack(imgs)
@@ -454,7 +469,7 @@ def train_from_config(config: Any, source: Any, out_dir: Path | str, *, resume: 
     if len(spec.blocks) != len(spec.widths) - 1:
         raise ModelError("segmentation.training.blocks needs len(widths) - 1 entries")
     st = TrainSettings(epochs=epochs or tc.epochs, steps_per_epoch=tc.steps_per_epoch, batch_size=tc.batch_size, lr=tc.lr,
-                       lovasz_weight=tc.lovasz_weight, threads=tc.threads, seed=seed,
+                       lovasz_weight=tc.lovasz_weight, threads=tc.threads, seed=seed, rare_class_crops=tc.rare_class_crops,
                        max_minutes=tc.max_minutes if max_minutes is None else float(max_minutes),
                        augment=AugmentSettings(flip_y_prob=tc.flip_y_prob, max_dropout=tc.max_dropout,
                                                crop_width=tc.crop_width, intensity_scale=tc.intensity_scale,

@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sgm_odometry.simulation.facades import window_extra_range, window_mask
+from sgm_odometry.simulation.fences import picket_returns
 from sgm_odometry.simulation.intensity_texture import (
     DARK_PATCH_COHERENCE, DARK_RUN_STEP_CORR, SMOOTH_READING_NOISE, clustered_uniform, intensity_gain,
     laser_drift_gain, laser_run_normal,
@@ -86,6 +87,8 @@ class SimSettings:
     guard_rails: bool = True
     kerb_variety: bool = True
     lumpy_hedges: bool = True
+    front_gardens: bool = True
+    picket_fences: bool = True
     foliage_run_share: float = 0.85
     ray_threads: int = 0
 
@@ -203,7 +206,8 @@ class LidarSimulator:
                                       kerb_variety=s.kerb_variety)
             self._world = World(road, self.seed, tile_size_m=s.tile_size_m, tile_cache=s.tile_cache,
                                 stuff_instance_ids=s.stuff_instance_ids, moving_objects=s.moving_objects,
-                                lumpy_hedges=s.lumpy_hedges)
+                                lumpy_hedges=s.lumpy_hedges, front_gardens=s.front_gardens,
+                                picket_fences=s.picket_fences)
             p = self.route.T_world_lidar[:, :2, 3]
             self._route_s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))]
         return self._world
@@ -392,8 +396,8 @@ class LidarSimulator:
     def _through_glass(self, scene: "_Scene", rays: NDArray[np.float32], idx: NDArray[np.int64], t: NDArray[np.float32],
                        sem: NDArray[np.uint16], inst: NDArray[np.uint16], refl: NDArray[np.float32],
                        nrm: NDArray[np.float32], rng: np.random.Generator, max_passes: int = 2):  # type: ignore[no-untyped-def]
-        """Car windows and mesh fences (negative reflectivity): GLASS_RETURN_PROB (fences: MESH_FENCE_RETURN_PROB)
-        of the hits return from the glass, the other
+        """Car windows and mesh fences (negative reflectivity): GLASS_RETURN_PROB (fences: MESH_FENCE_RETURN_PROB;
+        slatted fences with ``picket_fences``: their slat pattern) of the hits return from the glass, the other
         rays pass through (both windows at most ``max_passes`` times) and hit what lies behind in the static
         scene, as real LiDAR rays do. Per-hit arrays (K,) / normals (K,3) for the rays ``idx`` (world rays
         (R,6)); returns them updated, with t = inf where a ray passed through into the open (no return) and
@@ -409,6 +413,13 @@ class LidarSimulator:
         for p in range(max_passes + 1):
             p_ret = np.where(sem[k] == FENCE, np.float32(MESH_FENCE_RETURN_PROB), np.float32(GLASS_RETURN_PROB))
             through = rng.random(k.size, dtype=np.float32) >= p_ret
+            if self.settings.picket_fences:  # slatted fences: the slat pattern decides, not a draw
+                f = np.flatnonzero(sem[k] == FENCE)
+                if f.size:
+                    kf = k[f]
+                    hit = rays[idx[kf], :3].astype(np.float64) + rays[idx[kf], 3:].astype(np.float64) * t[kf, None]
+                    picket, solid = picket_returns(hit, nrm[kf], inst[kf], self.seed)
+                    through[f[picket]] = ~solid[picket]
             refl[k[~through]] = -refl[k[~through]]  # these return from the glass
             k = k[through]
             if k.size == 0:

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -276,7 +276,8 @@ class Layer:
     Candidates sit on a jittered lattice of ``cell_m``; one is kept when its distance beyond the reference
     edge (``edge``: road | park | side) lies in ``band_m``, a draw falls below ``density`` of its zone
     (country, suburban, urban), and no kept-eligible neighbour within ``spacing_m`` has a higher priority.
-    ``snap_m``: move the candidate laterally to exactly this offset beyond the edge.
+    ``snap_m``: move the candidate laterally to exactly this offset beyond the edge; ``snap_spread_m``: plus a
+    uniform draw in [0, snap_spread_m) per object (house setbacks: front gardens of different depths).
     """
 
     name: str
@@ -287,7 +288,12 @@ class Layer:
     band_m: tuple[float, float]
     density: tuple[float, float, float]
     snap_m: float | None = None
+    snap_spread_m: float = 0.0
 
+
+#: front gardens (``World(front_gardens=True)``): a house's snap line moves back by up to this much [m], on top of
+#: its own 0-3 m setback (real front lawns behind garden fences reach 4-5 m and more, as on KITTI 07)
+HOUSE_SETBACK_SPREAD_M = 4.0
 
 LAYERS: tuple[Layer, ...] = (
     Layer("parked", 10, 1.5, 5.5, "road", (0.0, 2.5), (0.0, 0.9, 0.9), snap_m=1.05),
@@ -336,7 +342,7 @@ class Placement:
 
 def place_layer(road: RoadNetwork, layer: Layer, seed: int, x0: float, y0: float, size_m: float) -> Placement:
     """Candidates of ``layer`` kept inside the tile [x0, x0+size) x [y0, y0+size)."""
-    margin = layer.spacing_m + layer.cell_m + (layer.snap_m or 0.0) + 3.0
+    margin = layer.spacing_m + layer.cell_m + (layer.snap_m or 0.0) + layer.snap_spread_m + 3.0
     c = layer.cell_m
     ix = np.arange(int(np.floor((x0 - margin) / c)), int(np.floor((x0 + size_m + margin) / c)) + 1)
     iy = np.arange(int(np.floor((y0 - margin) / c)), int(np.floor((y0 + size_m + margin) / c)) + 1)
@@ -364,7 +370,10 @@ def place_layer(road: RoadNetwork, layer: Layer, seed: int, x0: float, y0: float
         ok &= value_noise(xy, 140.0, seed, 4) > np.where(zone == 0, 0.3, 0.55)
     normal = (xy - road.xy[idx]) / np.maximum(d, 1e-6)[:, None]
     if layer.snap_m is not None:
-        xy = road.xy[idx] + normal * (ref + layer.snap_m)[:, None]
+        snap = ref + layer.snap_m
+        if layer.snap_spread_m > 0:
+            snap = snap + layer.snap_spread_m * hash01(seed, lid, gx, gy, 4)
+        xy = road.xy[idx] + normal * snap[:, None]
     sel = np.flatnonzero(ok)
     if sel.size == 0:
         return Placement(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0, np.int64), np.zeros((0, 8)), np.zeros(0),
@@ -417,11 +426,16 @@ class World:
             (SemanticKITTI gives ids to vehicles and people only).
         moving_objects: traffic and pedestrians that move between scans.
         lumpy_hedges: hedges as rows of irregular lumps (:func:`hedges`) instead of flat boxes.
+        front_gardens: houses stand 2.5-9.5 m behind the sidewalk (:data:`HOUSE_SETBACK_SPREAD_M`) instead of
+            2.5-5.5 m, so there are deeper lawns behind the garden fences.
+        picket_fences: half the low garden fences are see-through railings and picket fences (thin, negative
+            reflectivity; which rays return is decided by ``fences.picket_returns``) instead of low walls.
     """
 
     def __init__(self, road: RoadNetwork, seed: int, tile_size_m: float = 40.0, raster_res_m: float = 0.2,
                  ground_step_m: float = 2.0, tile_cache: int = 96, stuff_instance_ids: bool = True,
-                 moving_objects: bool = True, lumpy_hedges: bool = False) -> None:
+                 moving_objects: bool = True, lumpy_hedges: bool = False, front_gardens: bool = False,
+                 picket_fences: bool = False) -> None:
         self.road = road
         self.seed = int(seed)
         self.tile_size_m = float(tile_size_m)
@@ -431,6 +445,10 @@ class World:
         self.stuff_instance_ids = stuff_instance_ids
         self.moving_objects = moving_objects
         self.lumpy_hedges = lumpy_hedges
+        self.front_gardens = front_gardens
+        self.picket_fences = picket_fences
+        self._layers = tuple(replace(L, snap_spread_m=HOUSE_SETBACK_SPREAD_M) if front_gardens and L.name == "house" else L
+                             for L in LAYERS)
         self._tiles: OrderedDict[tuple[int, int], Tile] = OrderedDict()
         self._movers: dict[int, dict[str, NDArray[np.float64]]] = {}
         self._rail_lines = self._rail_polylines()
@@ -508,7 +526,7 @@ class World:
         x0, y0 = ix * T, iy * T
         rng = np.random.default_rng([self.seed, 77, ix + (1 << 20), iy + (1 << 20)])
         parts: list[MeshBatch] = [grid(x0, y0, T, self.ground_step_m, self._terrain_height)]
-        objs: list[tuple[str, Placement]] = [(L.name, place_layer(self.road, L, self.seed, x0, y0, T)) for L in LAYERS]
+        objs: list[tuple[str, Placement]] = [(L.name, place_layer(self.road, L, self.seed, x0, y0, T)) for L in self._layers]
         n_total = sum(p.xy.shape[0] for _, p in objs)
         rails = self._guard_rails(x0, y0, T)
         ids = self._instance_ids(ix, iy, n_total + len(rails))
@@ -627,10 +645,12 @@ class World:
             low = u[:, 2] < 0.4
             length = 6 + 10 * u[:, 0]
             h = np.where(low, 0.4 + 0.6 * u[:, 1], 1.0 + 0.9 * u[:, 1])
-            thick = np.where(low, 0.12 + 0.2 * u[:, 3], 0.08)
             # most tall ones (80 %) are wire mesh or railings: see-through (negative reflectivity, like glass;
             # real fences read as rough as hedges along a ring, with many returns from behind them)
             mesh = ~low & (u[:, 4] < 0.8)
+            if self.picket_fences:  # and half the low ones: garden railings and picket fences, not walls
+                mesh |= low & (u[:, 5] < 0.5)
+            thick = np.where(low & ~mesh, 0.12 + 0.2 * u[:, 3], 0.08)
             refl = REFLECTIVITY[FENCE] * refl_jit * np.where(mesh, -1.0, 1.0)
             return boxes(np.c_[p.xy, z_t], np.c_[length, thick, h], p.yaw, FENCE, self._sid(ids), refl)
         if name == "hedge":

@@ -8,7 +8,9 @@ import pytest
 import torch
 
 from sgm_odometry.errors import ModelError
-from sgm_odometry.segmentation.dataset import AugmentSettings, CachedSequence, build_cache, load_cache, select_frames, simulation_seed
+from sgm_odometry.segmentation.dataset import (
+    AugmentSettings, CachedSequence, augment, build_cache, load_cache, rare_class_index, select_frames, simulation_seed,
+)
 from sgm_odometry.segmentation.model import SegNetSpec
 from sgm_odometry.segmentation.projection import ProjectionParams
 from sgm_odometry.segmentation.segmenter import load_weights
@@ -124,3 +126,44 @@ def test_fine_tuning_into_a_grown_network(tmp_path: Path) -> None:
     with pytest.raises(ModelError, match="cannot grow"):
         train_segmenter(train, val, tmp_path / "bad", ProjectionParams(width=64), ["building"],
                         SegNetSpec(widths=(8, 8, 16), blocks=(0, 1), stem_stride_w=1), st, init_weights=src.weights_path)
+
+
+def _rare_sequences() -> list[CachedSequence]:
+    """Two sequences of 64 x 256 label images: road everywhere, a pole (train id 18, 2 columns) in frame 1 of the
+    second sequence only, a car (id 1, 40 columns) in every frame of the first."""
+    seqs = []
+    for k in range(2):
+        lab = np.full((3, 64, 256), 9, np.uint8)
+        if k == 0:
+            lab[:, 40:, 100:140] = 1
+        else:
+            lab[1, 20:40, 200:202] = 18
+        img = np.ones((3, 5, 64, 256), np.float16)
+        seqs.append(CachedSequence(f"s{k}", img, lab, np.arange(3)))
+    return seqs
+
+
+def test_rare_class_crops_find_and_hold_the_rare_class() -> None:
+    seqs = _rare_sequences()
+    idx = rare_class_index(seqs, [1, 18, 15])  # vegetation (15) is absent: not drawable
+    assert idx is not None and idx.classes.tolist() == [1, 18]
+    assert idx.probs[1] > idx.probs[0] and abs(idx.probs.sum() - 1.0) < 1e-9  # rarer = drawn more often
+    assert idx.frames[1].tolist() == [[1, 1]] and idx.frames[0].shape == (3, 2)
+    rng = np.random.default_rng(0)
+    draws = [idx.draw(rng) for _ in range(200)]
+    assert all(d == (18, 1, 1) for d in draws if d[0] == 18) and 100 < sum(d[0] == 18 for d in draws) < 200
+    aug = AugmentSettings(crop_width=32, max_dropout=0.0)
+    held = [bool((augment(seqs[1].images[1], seqs[1].labels[1], rng, aug, centre_class=18)[1] == 18).any()) for _ in range(50)]
+    assert all(held)  # the centred crop always holds the pole, wherever yaw and flips put it
+    anywhere = [bool((augment(seqs[1].images[1], seqs[1].labels[1], rng, aug)[1] == 18).any()) for _ in range(200)]
+    assert np.mean(anywhere) < 0.4  # a random 32-column crop of 256 rarely does
+    assert rare_class_index(seqs, [15]) is None
+
+
+def test_training_with_rare_class_crops_runs(tmp_path: Path) -> None:
+    train, val, spec, st = _toy_run(tmp_path, epochs=1, steps_per_epoch=4)
+    st = TrainSettings(**{**st.__dict__, "rare_class_crops": 1.0})
+    res = train_segmenter(train, val, tmp_path / "rare", ProjectionParams(width=64), ["building"], spec, st)
+    assert res.epochs_done == 1
+    _, meta = load_weights(res.weights_path)
+    assert meta["extra"]["train_settings"]["rare_class_crops"] == 1.0

@@ -7,7 +7,7 @@ import types
 import numpy as np
 from scipy import ndimage
 
-from sgm_odometry.simulation import LidarSimulator, builtin_route, make_route
+from sgm_odometry.simulation import LidarSimulator, SimSettings, builtin_route, make_route
 from sgm_odometry.simulation.meshes import MeshBatch, boxes
 from sgm_odometry.simulation.sensor import GLASS_RETURN_PROB, MESH_FENCE_RETURN_PROB
 from scipy.spatial import cKDTree
@@ -136,7 +136,8 @@ def test_mesh_fences_let_rays_through_and_only_tall_fences_are_mesh() -> None:
     rays[:, 3], rays[:, 4] = np.cos(az), np.sin(az)
     hit = sc.cast_rays(o3d.core.Tensor(rays))
     prim = hit["primitive_ids"].numpy().astype(np.int64)
-    sim = LidarSimulator(make_route("test", frames=2), seed=0)
+    # wire mesh: one draw per ray (slatted fences, ``picket_fences``: tests/simulation/test_fences_and_gardens.py)
+    sim = LidarSimulator(make_route("test", frames=2), seed=0, settings=SimSettings(picket_fences=False))
     _, sem, _, _, _ = sim._through_glass(scene, rays, np.arange(n), hit["t_hit"].numpy(), scene.semantic[prim].copy(),
                                          scene.instance[prim].copy(), scene.reflectivity[prim].copy(),
                                          hit["primitive_normals"].numpy(), np.random.default_rng(0))
