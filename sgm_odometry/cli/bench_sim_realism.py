@@ -100,8 +100,9 @@ def _rings(points: Any) -> int:
 
 
 #: per-class surface figures: roughness, range relief, zero-intensity share, percentiles of the non-zero intensities,
-#: the intensity step between adjacent rings, the intensity correlation of neighbouring pixels along / across rings
-_SURFACE_KEYS = ("roughness_cm", "relief_along_cm", "relief_across_cm", "zero_intensity", "zero_after_zero",
+#: the intensity step between adjacent rings, the intensity correlation of neighbouring pixels along / across rings,
+#: the share seen through gaps of something nearer (``_seen_through``)
+_SURFACE_KEYS = ("roughness_cm", "relief_along_cm", "relief_across_cm", "seen_through", "zero_intensity", "zero_after_zero",
                  "zero_across_zero",
                  "intensity_q10", "intensity_q50", "intensity_q90", "ring_intensity_step", "intensity_corr_along",
                  "intensity_corr_across")
@@ -124,6 +125,7 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
         ev = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", nb, nb) / 12.0)
         rough[sel] = np.sqrt(np.maximum(ev[:, 0], 0.0)) * 100.0
     along, across, pix_train, pix_intensity = _relief(points, train)
+    near_pix, through = _seen_through(points, pix_train)
     ids = {v: k for k, v in names.items()}
     out: dict[str, dict[str, float]] = {}
     for name in SURFACE_CLASSES:
@@ -138,6 +140,8 @@ def _surface(points: Any, train: Any, names: dict[int, str]) -> dict[str, dict[s
         out[name] = {"roughness_cm": float(np.median(rv)) if rv.size >= 20 else float("nan"),
                      "relief_along_cm": float(np.median(pa)) if pa.size >= 20 else float("nan"),
                      "relief_across_cm": float(np.median(pc)) if pc.size >= 20 else float("nan"),
+                     "seen_through": float(np.mean(through[pix & near_pix])) if np.count_nonzero(pix & near_pix) >= 20
+                     else float("nan"),
                      "zero_intensity": float(np.mean(points[m, 3] == 0.0))}
         lit = points[m, 3][points[m, 3] > 0]  # the intensity band of the non-zero returns (the network's cue)
         for q in (10, 50, 90):
@@ -222,6 +226,27 @@ def _relief(points: Any, train: Any) -> tuple[Any, Any, Any]:
         d2, ok = range_second_difference(r, near, axis)
         relief.append(np.where(ok, np.abs(d2.astype(np.float64)) * 100.0, np.nan))
     return relief[0], relief[1], project_labels(train, ri, fill=-1), ri.image[4]
+
+
+def _seen_through(points: Any, pix_train: Any, gap_m: float = 1.0) -> tuple[Any, Any]:
+    """(64, 1024) bools: the pixel is 3-20 m away, and: it has a neighbour one or two columns away along its ring that is of
+    another class and more than ``gap_m`` nearer: it is seen through a gap (a railing's slats, a hedge's holes, a car's
+    windows). On KITTI 07 a quarter of the lawn pixels are seen through a garden railing."""
+    import numpy as np
+
+    from sgm_odometry.segmentation.projection import ProjectionParams, project
+
+    ri = project(np.asarray(points, dtype=np.float32), ProjectionParams(width=1024))
+    r = np.where(ri.mask, ri.image[0], np.nan)
+    out = np.zeros(r.shape, dtype=bool)
+    for dc in (-2, -1, 1, 2):
+        r2 = np.roll(r, dc, axis=1)
+        l2 = np.roll(pix_train, dc, axis=1)
+        with np.errstate(invalid="ignore"):
+            out |= (r2 < r - gap_m) & (l2 != pix_train) & (l2 >= 0)
+    with np.errstate(invalid="ignore"):
+        near = (r > 3.0) & (r < 20.0)
+    return near, out & near
 
 
 #: the road plane under the sensor (``_road_plane``): KITTI's HDL-64E sees it tilted, pitch +0.2..+0.95 deg and roll
@@ -393,6 +418,7 @@ def run(args: argparse.Namespace) -> int:
           "difference of the range| [cm] along a ring / across rings in the 64 x 1024 range image, 3-20 m; zero: share of "
           "intensity-0 points):")
     label = {"roughness_cm": " roughness", "relief_along_cm": " relief along", "relief_across_cm": " relief across",
+             "seen_through": " seen through",
              "zero_intensity": " zero int.", "zero_after_zero": " zero after zero",
              "zero_across_zero": " zero below zero", "intensity_q10": " int. q10",
              "intensity_q50": " int. q50", "intensity_q90": " int. q90", "ring_intensity_step": " ring int. step",

@@ -9,7 +9,7 @@ import numpy as np
 
 from sgm_odometry.cli import main
 from sgm_odometry.cli.bench_sim_realism import (
-    _intensity_correlation, _relief, _ring_intensity_step, _road_plane, _zero_after_zero,
+    _intensity_correlation, _relief, _ring_intensity_step, _road_plane, _seen_through, _zero_after_zero,
 )
 from sgm_odometry.simulation.sensor import HDL64E_ELEVATIONS_DEG
 
@@ -41,6 +41,25 @@ def test_relief_reads_noise_along_rings_and_offsets_across() -> None:
     along2, across2, _, _ = _relief(_cylinder_wall(0.01, offsets), np.full(len(pts), 13))
     assert abs(np.nanmedian(along2) - np.median(a)) < 0.1  # a ring's own offset does not show along it ...
     assert np.nanmedian(across2) > 2.0 * np.nanmedian(across)  # ... but across the rings
+
+
+def test_seen_through_finds_a_wall_behind_the_gaps_of_a_railing() -> None:
+    """A wall 12 m away seen through a railing 6 m away whose slats block every other 4 columns (of 2048)."""
+    wall = _cylinder_wall(0.005)
+    near = _cylinder_wall(0.005)
+    near[:, :3] *= 0.5
+    col = np.tile(np.arange(2048), 64)
+    slat = (col // 4) % 2 == 0
+    pts = np.where(slat[:, None], near, wall)
+    pts[:, :3] *= 1.2
+    train = np.where(slat, 14, 13)  # fence, building
+    _, _, pix, _ = _relief(pts, train)
+    near_pix, through = _seen_through(pts, pix)
+    wall_pix = near_pix & (pix == 13)
+    assert wall_pix.sum() > 10000 and through[wall_pix].mean() > 0.9  # the wall is seen through the gaps
+    assert through[near_pix & (pix == 14)].mean() < 0.01  # the railing is not seen through anything
+    _, _, pix_w, _ = _relief(wall, np.full(len(wall), 13))
+    assert not _seen_through(wall, pix_w)[1].any()  # nothing in front of a bare wall
 
 
 def test_ring_intensity_step_reads_each_laser_s_own_gain() -> None:
