@@ -28,7 +28,8 @@ HDL64E_ELEVATIONS_DEG: tuple[float, ...] = (
 
 GLASS_RETURN_PROB = 0.35
 #: see-through fences (wire mesh, railings): the share of rays that return from each face of the fence box,
-#: the rest pass; with front and back face 1 - 0.5^2 = 75 % of the rays return from the fence
+#: the rest pass; with front and back face 1 - 0.5^2 = 75 % of the rays return from the fence (slatted fences with
+#: ``picket_fences``: their slat pattern decides instead, ``fences.picket_returns``)
 MESH_FENCE_RETURN_PROB = 0.5
 
 
