@@ -6,9 +6,9 @@ Two kinds live there, each folder described by a JSON file its builder writes:
 - ``segmentation/<kind>-<seq>-<tag>/``: range images for ``train segmenter`` (``meta.json``);
 - ``instances/<key>/``: instance sets for ``train matcher`` (``source.json``), one sub-folder per sequence.
 
-A folder of simulated data is *stale* when the simulator's source code changed since it was built: training never
-reads it again (its key includes the simulator's hash), it only takes disk space (about 4 GB per simulator version
-for the segmenter's default recipe). Folders of KITTI-layout data stay valid while the data do.
+A folder of simulated data is *stale* when the simulator's code (not its comments or docstrings) changed since it
+was built: training never reads it again (its key includes the simulator's hash), it only takes disk space (about
+4 GB per simulator version for the segmenter's default recipe). Folders of KITTI-layout data stay valid while the data do.
 """
 
 from __future__ import annotations

@@ -28,14 +28,34 @@ def simulation_seed(seed: int, sequence: str) -> int:
     return int(seed) * 1000 + num
 
 
+def code_fingerprint(source: str) -> str:
+    """The code of a Python source without its comments, docstrings and layout (``ast.dump`` of the tree with the
+    docstrings removed), so that edits to the documentation alone do not change it. Falls back to the text itself
+    when it does not parse."""
+    import ast
+
+    try:
+        tree = ast.parse(source)
+    except SyntaxError:
+        return source
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body
+                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree)
+
+
 def simulator_code_hash() -> str:
-    """Hash of the simulator's source files (``sgm_odometry/simulation/*.py``): caches of simulated training data
-    key on it, so they are regenerated when the simulator changes."""
+    """Hash of the simulator's code (``sgm_odometry/simulation/*.py``, without comments and docstrings:
+    :func:`code_fingerprint`): caches of simulated training data key on it, so they are regenerated when the
+    simulator changes, and kept when only its documentation does."""
     import sgm_odometry.simulation as sim
 
     h = hashlib.sha256()
     for f in sorted(Path(sim.__file__).parent.glob("*.py")):
-        h.update(f.name.encode() + f.read_bytes())
+        h.update(f.name.encode() + code_fingerprint(f.read_text(encoding="utf-8")).encode())
     return h.hexdigest()[:16]
 
 
