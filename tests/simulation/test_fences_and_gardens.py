@@ -12,7 +12,7 @@ from sgm_odometry.simulation import LidarSimulator, SimSettings, make_route
 from sgm_odometry.simulation.fences import PICKET_SOLID_SHARE, picket_returns
 from sgm_odometry.simulation.meshes import MeshBatch, boxes
 from sgm_odometry.simulation.world import BUILDING, FENCE, HOUSE_SETBACK_SPREAD_M, LAYERS, World, place_layer
-from tests.simulation.test_realism_features import _straight_street
+from tests.simulation.test_realism_features import _straight_street, fence_heights
 
 
 def _face(normal_y: float, n: int = 5000) -> tuple[np.ndarray, np.ndarray]:
@@ -109,20 +109,7 @@ def test_front_gardens_set_houses_back_by_different_depths() -> None:
 
 
 def test_garden_fences_switch_makes_low_fences_see_through() -> None:
-    layer = next(L for L in LAYERS if L.name == "fence")
-    low_mesh = {}
-    for on in (False, True):
-        w = World(_straight_street(0.5), 0, picket_fences=on)
-        n = 0
-        for x0 in (0.0, 80.0, 160.0, 240.0):
-            for y0 in (-40.0, 0.0):
-                p = place_layer(w.road, layer, 0, x0, y0, 40.0)
-                if p.xy.shape[0] == 0:
-                    continue
-                fb = w._build("fence", p, np.arange(1, p.xy.shape[0] + 1, dtype=np.uint16), np.random.default_rng(0))
-                for k in np.unique(fb.instance):
-                    z = fb.vertices[fb.triangles[fb.instance == k].ravel(), 2]
-                    n += int(np.all(fb.reflectivity[fb.instance == k] < 0) and z.max() - z.min() < 1.0)
-        low_mesh[on] = n
+    low_mesh = {on: sum(h < 1.0 for h in fence_heights(World(_straight_street(0.5), 0, picket_fences=on))[True])
+                for on in (False, True)}
     assert low_mesh[False] == 0 and low_mesh[True] >= 2
     assert SimSettings().picket_fences and SimSettings().front_gardens  # on by default

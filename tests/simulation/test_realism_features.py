@@ -120,6 +120,22 @@ def test_street_buildings_keep_passages_between_them() -> None:
     assert checked >= 10
 
 
+def fence_heights(w: World) -> dict[bool, list[float]]:
+    """Heights [m] of the fences ``w`` places along 320 m of its street, keyed by see-through (negative reflectivity)."""
+    layer = next(L for L in LAYERS if L.name == "fence")
+    heights: dict[bool, list[float]] = {True: [], False: []}
+    for x0 in (0.0, 80.0, 160.0, 240.0):
+        for y0 in (-40.0, 0.0):
+            p = place_layer(w.road, layer, 0, x0, y0, 40.0)
+            if p.xy.shape[0] == 0:
+                continue
+            fb = w._build("fence", p, np.arange(1, p.xy.shape[0] + 1, dtype=np.uint16), np.random.default_rng(0))
+            for k in np.unique(fb.instance):
+                z = fb.vertices[fb.triangles[fb.instance == k].ravel(), 2]
+                heights[bool(np.all(fb.reflectivity[fb.instance == k] < 0))].append(float(z.max() - z.min()))
+    return heights
+
+
 def test_mesh_fences_let_rays_through_and_only_tall_fences_are_mesh() -> None:
     import open3d as o3d
 
@@ -144,18 +160,6 @@ def test_mesh_fences_let_rays_through_and_only_tall_fences_are_mesh() -> None:
     p_fence = 1.0 - (1.0 - MESH_FENCE_RETURN_PROB) ** 2  # a ray crosses the front and the back face of the fence
     assert abs(np.mean(sem == FENCE) - p_fence) < 0.04 and np.all((sem == FENCE) | (sem == BUILDING))
     # in a world: some fences are mesh, all of them at least 1 m high; the low walls are solid
-    layer = next(L for L in LAYERS if L.name == "fence")
-    w = World(_straight_street(0.5), 0)
-    heights = {True: [], False: []}
-    for x0 in (0.0, 80.0, 160.0, 240.0):
-        for y0 in (-40.0, 0.0):
-            p = place_layer(w.road, layer, 0, x0, y0, 40.0)
-            if p.xy.shape[0] == 0:
-                continue
-            fb = w._build("fence", p, np.arange(1, p.xy.shape[0] + 1, dtype=np.uint16), np.random.default_rng(0))
-            for k in np.unique(fb.instance):
-                tri = fb.triangles[fb.instance == k]
-                z = fb.vertices[tri.ravel(), 2]
-                heights[bool(np.all(fb.reflectivity[fb.instance == k] < 0))].append(float(z.max() - z.min()))
+    heights = fence_heights(World(_straight_street(0.5), 0))
     assert len(heights[True]) >= 3 and len(heights[False]) >= 3
     assert min(heights[True]) >= 1.0 - 1e-3 and min(heights[False]) < 1.0
