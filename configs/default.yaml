@@ -332,6 +332,10 @@ segmentation:
   - truck
   - other-vehicle
   object_vote_tolerance_m: 0.5
+  see_through_classes:
+  - fence
+  see_through_gap_m: 1.0
+  see_through_columns: 3
   training:
     seed: 0
     train_sequences:

@@ -739,6 +739,14 @@ class SegmentationConfig(_Strict):
         "of them with the largest summed probability (a truck's cab and box are one object); []: no vote"
     )
     object_vote_tolerance_m: float = Field(0.5, gt=0.0, le=5.0, description="object vote: Euclidean clustering tolerance")
+    see_through_classes: list[str] = Field(
+        default_factory=lambda: ["fence"], description="before the kNN clean-up a pixel of one of these "
+        "SemanticKITTI train classes lying more than see_through_gap_m behind pixels of its class on both sides "
+        "along its ring (seen through a railing's gap) takes its best other class; []: no fix"
+    )
+    see_through_gap_m: float = Field(1.0, gt=0.0, description="see-through fix: range gap behind the fence [m]")
+    see_through_columns: int = Field(3, ge=1, le=16, description="see-through fix: pixels searched on each side "
+                                     "along the ring")
     training: SegmentationTrainingConfig = Field(default_factory=SegmentationTrainingConfig)
 
     @field_validator("knn_window")
@@ -748,7 +756,7 @@ class SegmentationConfig(_Strict):
             raise ValueError("knn_window must be odd")
         return v
 
-    @field_validator("object_vote_classes")
+    @field_validator("object_vote_classes", "see_through_classes")
     @classmethod
     def _train_classes(cls, v: list[str]) -> list[str]:
         from sgm_odometry.labelmap import semantic_kitti

@@ -1,4 +1,10 @@
-"""Back-projection of range-image labels to every point with a kNN clean-up (as RangeNet++ does).
+"""Post-processing of the network's pixel labels: see-through fix, kNN back-projection, object vote.
+
+``see_through`` (on the pixels, before the back-projection): a pixel labelled as a see-through class (fence)
+that lies more than ``gap_m`` behind pixels of that class on both sides along its ring is a return through a
+gap (the lawn behind a garden railing) and takes its best other class.
+
+Back-projection of range-image labels to every point with a kNN clean-up (as RangeNet++ does).
 
 A range image shows one point per pixel; the other points of a pixel, and points on object boundaries where
 the network's output is blurred, would inherit a wrong label. For each point the ``window`` x ``window``
@@ -17,6 +23,66 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class SeeThroughParams:
+    """See-through fix settings (:func:`see_through`).
+
+    Attributes:
+        classes: train ids of the see-through classes (fence); (): no fix.
+        gap_m: a pixel this much farther [m] than a neighbour of its class is behind it.
+        columns: neighbours searched on each side along the ring (the gaps of railings and picket fences are
+            1-2 columns wide at 5-20 m).
+    """
+
+    classes: tuple[int, ...] = ()
+    gap_m: float = 1.0
+    columns: int = 3
+
+
+def see_through(range_image: NDArray[np.floating], label_image: NDArray[np.integer], logits: NDArray[np.floating],
+                params: SeeThroughParams) -> NDArray[np.int64]:
+    """(H, W) pixel labels with the returns seen through a see-through class relabelled.
+
+    A pixel labelled ``c`` in ``params.classes`` is seen through when, along its row (wrapping around the
+    azimuth), some pixel labelled ``c`` within ``columns`` to its left and some within ``columns`` to its right
+    are both more than ``gap_m`` nearer: the sensor looked through a gap of that fence, so the return is whatever
+    stands behind it. Requiring both sides keeps a fence seen at grazing incidence (range rising steadily along
+    the row) and a fence next to something in front of it. Such a pixel takes its highest-logit class other than
+    ``unlabelled`` and the see-through classes.
+
+    Args:
+        range_image: (H, W) range [m] of the point each pixel shows, <= 0 where empty.
+        label_image: (H, W) predicted train id per pixel.
+        logits: (n_classes, H, W) network output (class 0: unlabelled).
+        params: classes, gap and columns.
+    """
+    lab = np.asarray(label_image, dtype=np.int64)
+    if not params.classes or lab.size == 0:
+        return lab
+    r = np.asarray(range_image, dtype=np.float32)
+    r = np.where(r > 0, r, np.float32(np.inf))
+    gap = np.float32(params.gap_m)
+    out = lab.copy()
+    for c in params.classes:
+        is_c = lab == c
+        if not np.any(is_c):
+            continue
+        r_c = np.where(is_c, r, np.float32(np.inf))  # ranges of the pixels labelled c
+        near_left = np.full(lab.shape, np.inf, dtype=np.float32)
+        near_right = np.full(lab.shape, np.inf, dtype=np.float32)
+        for d in range(1, params.columns + 1):
+            near_left = np.minimum(near_left, np.roll(r_c, d, axis=1))
+            near_right = np.minimum(near_right, np.roll(r_c, -d, axis=1))
+        hit = is_c & np.isfinite(r) & (near_left < r - gap) & (near_right < r - gap)
+        if not np.any(hit):
+            continue
+        lg = np.asarray(logits, dtype=np.float32)[:, hit]  # (n_classes, M)
+        lg[0] = -np.inf
+        lg[list(params.classes)] = -np.inf
+        out[hit] = lg.argmax(axis=0)
+    return out
 
 
 @dataclass(frozen=True)

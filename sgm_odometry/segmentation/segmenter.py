@@ -30,7 +30,15 @@ from sgm_odometry.errors import ModelError
 from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.segmentation.intensity import DEFAULT_BINS, MODES, RunningIntensityMatcher, match_intensities
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec, fuse_batchnorm
-from sgm_odometry.segmentation.postprocess import KnnParams, ObjectVoteParams, knn_labels, object_vote, vote_members
+from sgm_odometry.segmentation.postprocess import (
+    KnnParams,
+    ObjectVoteParams,
+    SeeThroughParams,
+    knn_labels,
+    object_vote,
+    see_through,
+    vote_members,
+)
 from sgm_odometry.segmentation.projection import ProjectionParams, RangeImage, project, range_second_difference
 
 log = logging.getLogger(__name__)
@@ -183,12 +191,15 @@ class Segmenter:
             estimate over the scans segmented so far; :meth:`reset_intensity` starts a new estimate).
         object_vote: after the kNN clean-up, points predicted as one of its classes vote per object
             (:func:`~sgm_odometry.segmentation.postprocess.object_vote`); None: no vote.
+        see_through_fix: before the kNN clean-up, pixels seen through a fence take their best other class
+            (:func:`~sgm_odometry.segmentation.postprocess.see_through`); None: no fix.
     """
 
     def __init__(self, model: RangeSegNet, projection: ProjectionParams, channel_mean: NDArray[np.floating],
                  channel_std: NDArray[np.floating], knn: KnnParams | None = None, threads: int = 1,
                  intensity_reference: NDArray[np.floating] | None = None, intensity_bins: int = DEFAULT_BINS,
-                 intensity_mode: str = "quantile", object_vote: ObjectVoteParams | None = None) -> None:
+                 intensity_mode: str = "quantile", object_vote: ObjectVoteParams | None = None,
+                 see_through_fix: SeeThroughParams | None = None) -> None:
         self.model = fuse_batchnorm(model).to(memory_format=torch.channels_last)
         self.projection = projection
         self.mean = np.asarray(channel_mean, dtype=np.float32)
@@ -204,6 +215,7 @@ class Segmenter:
         self._running = (RunningIntensityMatcher(self.intensity_reference, bins=self.intensity_bins)
                          if self.intensity_reference is not None and intensity_mode == "quantile_running" else None)
         self.object_vote = object_vote if object_vote is not None and len(object_vote.classes) > 1 else None
+        self.see_through_fix = see_through_fix if see_through_fix is not None and see_through_fix.classes else None
         self._raw_lut = train_to_raw_lut()
         self.metadata: dict[str, Any] = {}
         #: seconds of the last call per step: project, intensity, network, knn, vote
@@ -233,6 +245,8 @@ class Segmenter:
         logits = self.pixel_logits(rimg)
         logits[0] = -np.inf  # never predict 'unlabelled'
         lab_img = logits.argmax(axis=0)
+        if self.see_through_fix is not None:
+            lab_img = see_through(rimg.image[0], lab_img, logits, self.see_through_fix)
         t2 = time.perf_counter()
         with _torch_threads(self.threads):
             out = knn_labels(rimg.image[0], lab_img, rimg.rows, rimg.cols, rimg.ranges_m, logits.shape[0], self.knn,
@@ -285,13 +299,17 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
     threads = 1
     mode = "quantile"
     vote = None
+    through = None
     if seg is not None:
         knn = KnnParams(window=seg.knn_window, k=seg.knn_k, cutoff_m=seg.knn_cutoff_m, all_points=seg.knn_all_points)
         threads = seg.inference_threads
         mode = getattr(seg, "intensity_normalisation", "quantile")
+        train_id = {name: t for t, name in semantic_kitti().train_names.items()}
         if seg.object_vote_classes:
-            train_id = {name: t for t, name in semantic_kitti().train_names.items()}
             vote = ObjectVoteParams(tuple(train_id[c] for c in seg.object_vote_classes), seg.object_vote_tolerance_m)
+        if seg.see_through_classes:
+            through = SeeThroughParams(tuple(train_id[c] for c in seg.see_through_classes), seg.see_through_gap_m,
+                                       seg.see_through_columns)
     ref, bins = weights_intensity_reference(meta, path)
     trained = weights_intensity_mode(meta)
     if mode == "none" and ref is not None:
@@ -304,7 +322,8 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
         log.warning("%s was trained with intensity normalisation %s, running it with %s", path, trained, mode)
     s = Segmenter(model, ProjectionParams(**meta["projection"]), meta["channel_mean"], meta["channel_std"], knn=knn,
                   threads=threads, intensity_reference=ref, intensity_bins=bins,
-                  intensity_mode=mode if mode != "none" else "quantile", object_vote=vote)
+                  intensity_mode=mode if mode != "none" else "quantile", object_vote=vote,
+                  see_through_fix=through)
     s.metadata = meta
     log.info("segmenter weights %s (%s)", path, meta.get("extra", {}).get("summary", ""))
     return s

@@ -93,3 +93,72 @@ def test_the_segmenter_applies_the_object_vote_from_the_config(tiny_weights) -> 
     assert off.predict(pts).shape == (pts.shape[0],)
     with pytest.raises(ConfigError, match="lorry"):
         load_config(None, {"segmentation": {"object_vote_classes": ["lorry"]}})
+
+
+FENCE, TERRAIN, CAR = 14, 17, 1
+
+
+def _railing_row(ranges_m: list[float], labels: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One ring: ranges, labels, and logits that rank terrain first after the label's own class."""
+    r = np.asarray([ranges_m], dtype=np.float32)
+    lab = np.asarray([labels])
+    logits = np.zeros((20, 1, r.shape[1]), dtype=np.float32)
+    logits[TERRAIN] = 1.0
+    logits[CAR] = 0.5
+    logits[0] = 5.0  # unlabelled is never the answer
+    return r, lab, logits
+
+
+def test_a_return_seen_through_a_railing_takes_its_best_other_class() -> None:
+    from sgm_odometry.segmentation.postprocess import SeeThroughParams, see_through
+
+    # railing at 5.8 m, lawn at 8 m through its gaps; all called fence
+    r, lab, logits = _railing_row([5.8, 8.0, 5.8, 5.8, 8.0, 8.1, 5.8, 5.9], [FENCE] * 8)
+    out = see_through(r, lab, logits, SeeThroughParams((FENCE,), gap_m=1.0, columns=3))
+    assert out[0].tolist() == [FENCE, TERRAIN, FENCE, FENCE, TERRAIN, TERRAIN, FENCE, FENCE]
+    # the logits of the see-through class itself are ignored even when highest
+    logits[FENCE] = 9.0
+    assert see_through(r, lab, logits, SeeThroughParams((FENCE,)))[0, 1] == TERRAIN
+    # no fix without classes, or with a gap larger than the jump
+    np.testing.assert_array_equal(see_through(r, lab, logits, SeeThroughParams(())), lab)
+    np.testing.assert_array_equal(see_through(r, lab, logits, SeeThroughParams((FENCE,), gap_m=3.0)), lab)
+
+
+def test_grazing_fences_one_sided_jumps_and_other_classes_stay() -> None:
+    from sgm_odometry.segmentation.postprocess import SeeThroughParams, see_through
+
+    params = SeeThroughParams((FENCE,), gap_m=1.0, columns=2)
+    # a fence seen at grazing incidence: range rises 1.5 m per column (empty pixels, 0, on both ends)
+    r, lab, logits = _railing_row([0.0, 0.0, 4.0, 5.5, 7.0, 8.5, 10.0, 11.5, 0.0, 0.0], [FENCE] * 10)
+    np.testing.assert_array_equal(see_through(r, lab, logits, params), lab)
+    # a far fence pixel with a fence in front on one side only, an empty pixel (0) on the other
+    r, lab, logits = _railing_row([5.0, 9.0, 0.0, 0.0, 9.0, 9.0], [FENCE] * 6)
+    np.testing.assert_array_equal(see_through(r, lab, logits, params), lab)
+    # the near pixels are a car, not a fence: the far pixel is a fence beside a car
+    r, lab, logits = _railing_row([5.0, 9.0, 5.0, 9.0, 9.0, 9.0], [CAR, FENCE, CAR, FENCE, FENCE, FENCE])
+    np.testing.assert_array_equal(see_through(r, lab, logits, params), lab)
+
+
+def test_see_through_wraps_around_the_azimuth() -> None:
+    from sgm_odometry.segmentation.postprocess import SeeThroughParams, see_through
+
+    r, lab, logits = _railing_row([8.0, 5.0, 9.0, 9.0, 9.0, 5.0], [FENCE] * 6)
+    out = see_through(r, lab, logits, SeeThroughParams((FENCE,), gap_m=1.0, columns=1))
+    assert out[0].tolist() == [TERRAIN, FENCE, FENCE, FENCE, FENCE, FENCE]
+
+
+def test_the_segmenter_applies_the_see_through_fix_from_the_config(tiny_weights) -> None:  # type: ignore[no-untyped-def]
+    from sgm_odometry.config import load_config
+    from sgm_odometry.errors import ConfigError
+    from sgm_odometry.segmentation.segmenter import make_segmenter
+
+    seg = make_segmenter(load_config(None), weights_path=tiny_weights)
+    assert seg.see_through_fix is not None and seg.see_through_fix.classes == (FENCE,)
+    cfg = load_config(None, {"segmentation": {"see_through_classes": ["fence", "vegetation"], "see_through_gap_m": 2.0,
+                                              "see_through_columns": 4}})
+    st = make_segmenter(cfg, weights_path=tiny_weights).see_through_fix
+    assert st is not None and (st.classes, st.gap_m, st.columns) == ((FENCE, 15), 2.0, 4)
+    off = make_segmenter(load_config(None, {"segmentation": {"see_through_classes": []}}), weights_path=tiny_weights)
+    assert off.see_through_fix is None
+    with pytest.raises(ConfigError, match="railing"):
+        load_config(None, {"segmentation": {"see_through_classes": ["railing"]}})
