@@ -7,6 +7,10 @@
 1. Held-out simulated scans (sequences 08-10 by default; the simulator follows the KITTI poses with world seed
    ``seed*1000+XX``, as training does): per-class IoU over points (after the kNN back-projection) against the
    simulator's labels, points labelled 0 (unlabelled, beyond 50 m) left out, as SemanticKITTI does.
+   ``gt_objects``: distinct ground-truth objects (instance ids) per class that show at least 100 points in one
+   of those scans; a class IoU that rests on a few objects is noise. ``miou_instance_95``: the 95 % percentile
+   bootstrap interval of ``miou_instance`` when the scans are resampled (1000 resamples, seed 0); the same
+   for the real frames.
 2. The labelled real SemanticKITTI frames in ``../shared/data/real`` (seq 07 frames 0-3; seq 00 frames 0-2, 52,
    4501): the same IoU. The network never saw real data, so this measures the simulation gap.
 3. Time per scan (projection + network + kNN + object vote), median wall time and thread CPU time (robust to other processes
@@ -38,6 +42,10 @@ _REAL_FRAMES: list[tuple[str, int, str, str]] = (
     + [("00", i, f"patchworkpp/data/{i:06d}.bin", f"semkitti_visualizer/src/example/label/{i:06d}.label") for i in range(3)]
     + [("00", i, f"sglc/demo_data/positive/{i:06d}.bin", f"sglc/demo_data/positive/{i:06d}.label") for i in (52, 4501)]
 )
+
+
+# an object counts in ``gt_objects`` once it shows this many points in one scan
+_OBJECT_POINTS = 100
 
 
 def _seqs(text: str) -> list[str]:
@@ -94,11 +102,15 @@ def _iou_report(cm: Any, instance_names: list[str]) -> dict[str, Any]:
 
 
 def _print_iou(title: str, rep: dict[str, Any], instance_names: list[str]) -> None:
+    lo, hi = rep.get("miou_instance_95", (float("nan"), float("nan")))
+    ci = f" (95 % bootstrap over scans {lo:.3f}-{hi:.3f})" if lo == lo else ""
     print(f"\n{title}: {rep['points']} labelled points, accuracy {rep['accuracy']:.3f}, "
-          f"mIoU instance classes {rep['miou_instance']:.3f}, mIoU all present {rep['miou_all']:.3f}")
+          f"mIoU instance classes {rep['miou_instance']:.3f}{ci}, mIoU all present {rep['miou_all']:.3f}")
     for name, v in rep["iou"].items():
         star = "*" if name in instance_names else " "
-        print(f"  {star} {name:<14} {v:6.3f}   ({rep['gt_points'][name]} pts)")
+        n_obj = rep.get("gt_objects", {}).get(name)
+        objs = f", {n_obj} objects" if n_obj else ""
+        print(f"  {star} {name:<14} {v:6.3f}   ({rep['gt_points'][name]} pts{objs})")
     if rep["absent_classes"]:
         print(f"    absent from the ground truth: {', '.join(rep['absent_classes'])}")
 
@@ -116,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     from sgm_odometry.labelmap import semantic_kitti
     from sgm_odometry.segmentation.dataset import simulation_seed
     from sgm_odometry.segmentation.segmenter import make_segmenter
-    from sgm_odometry.segmentation.training import confusion
+    from sgm_odometry.segmentation.training import confusion, instance_class_ids, miou_interval
 
     cfg = load_config_arg(args)
     seg = make_segmenter(cfg, weights_path=args.weights)
@@ -140,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
     cpu_times: list[float] = []
     parts: dict[str, list[float]] = {"project": [], "intensity": [], "network": [], "knn": []}
     held_scans = []
+    scan_cms: list[Any] = []  # one confusion per scan: the bootstrap interval
+    objects: set[tuple[str, int, int]] = set()  # (sequence, train id, instance id): one object seen in many scans
     for seq in args.sequences:
         pf = Path(poses_dir) / f"{seq}.txt"
         if not pf.is_file():
@@ -158,12 +172,23 @@ def run(args: argparse.Namespace) -> int:
             for k, v in seg.last_timing_s.items():
                 parts.setdefault(k, []).append(v)
             cm_s += c
+            scan_cms.append(c)
+            if s.instance_id is not None and s.semantic_raw is not None:
+                key, n_pts = np.unique(lut[np.asarray(s.semantic_raw, dtype=np.int64) & 0xFFFF].astype(np.int64) * 65536
+                                       + np.asarray(s.instance_id, dtype=np.int64), return_counts=True)
+                objects.update((seq, int(k) // 65536, int(k) % 65536) for k in key[n_pts >= _OBJECT_POINTS]
+                               if k % 65536 and k // 65536)
             if len(held_scans) < 8:
                 held_scans.append(s.points)
         cm += cm_s
         per_seq[seq] = {k: v for k, v in _iou_report(cm_s, inst_names).items() if k in ("miou_instance", "miou_all")}
         per_seq[seq]["frames"] = [int(f) for f in frames]
+    names = semantic_kitti().train_names
+    n_obj = np.bincount([c for _s, c, _i in objects], minlength=20)
     out["held_out_sim"] = _iou_report(cm, inst_names) | {"sequences": per_seq}
+    out["held_out_sim"]["gt_objects"] = {names[c]: int(n_obj[c]) for c in range(1, 20) if n_obj[c]}
+    inst_ids = instance_class_ids(inst_names)
+    out["held_out_sim"]["miou_instance_95"] = list(miou_interval(np.stack(scan_cms), inst_ids))
     _print_iou(f"held-out simulated scans ({','.join(args.sequences)}, {len(times)} scans)", out["held_out_sim"], inst_names)
     for seq, r in per_seq.items():
         print(f"    seq {seq}: mIoU instance {r['miou_instance']:.3f}, all {r['miou_all']:.3f}")
@@ -174,6 +199,7 @@ def run(args: argparse.Namespace) -> int:
         cm_r = np.zeros_like(cm)
         frames_used = []
         per_frame = []
+        real_cms: list[Any] = []
         prev_seq = None
         for seq, fi, scan_rel, lab_rel in _REAL_FRAMES:
             bp, lp = real / scan_rel, real / lab_rel
@@ -186,9 +212,12 @@ def run(args: argparse.Namespace) -> int:
             lab = read_label(lp, n_points=pts.shape[0])
             c = evaluate(pts, lab & 0xFFFF)
             cm_r += c
+            real_cms.append(c)
             frames_used.append(f"{seq}/{fi:06d}")
             per_frame.append({"frame": f"{seq}/{fi:06d}", "accuracy": float(np.trace(c) / max(c.sum(), 1))})
         out["real"] = _iou_report(cm_r, inst_names) | {"frames": frames_used, "per_frame": per_frame}
+        if real_cms:
+            out["real"]["miou_instance_95"] = list(miou_interval(np.stack(real_cms), inst_ids))
         _print_iou(f"real SemanticKITTI frames ({len(frames_used)}: {', '.join(frames_used)})", out["real"], inst_names)
     else:
         out["real"] = None

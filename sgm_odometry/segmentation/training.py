@@ -183,6 +183,31 @@ def miou(iou: NDArray[np.floating], class_ids: Sequence[int], gt_counts: NDArray
     return float(np.mean([iou[c] for c in sel])) if sel else float("nan")
 
 
+def miou_interval(confusions: NDArray[np.integer], class_ids: Sequence[int], level: float = 0.95,
+                  n_resamples: int = 1000, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mIoU over ``class_ids`` when the scans are resampled.
+
+    Args:
+        confusions: (S, n, n) one confusion matrix per scan (rows ground truth, columns prediction).
+        class_ids: the classes averaged (those present in each resample's ground truth).
+        level: coverage of the interval.
+        n_resamples: bootstrap resamples (scans drawn with replacement, ``seed``).
+
+    Returns:
+        (low, high) mIoU; (nan, nan) without scans.
+    """
+    cms = np.asarray(confusions, dtype=np.float64)
+    if cms.ndim != 3 or cms.shape[0] == 0:
+        return float("nan"), float("nan")
+    n = cms.shape[0]
+    draws = np.random.default_rng(seed).multinomial(n, np.full(n, 1.0 / n), size=n_resamples)  # (R, S) counts
+    resampled = np.tensordot(draws.astype(np.float64), cms, axes=(1, 0))  # (R, n, n)
+    vals = np.array([miou(iou_from_confusion(c), class_ids, c.sum(1)) for c in resampled])
+    a = (1.0 - level) / 2.0
+    lo, hi = np.nanquantile(vals, [a, 1.0 - a])
+    return float(lo), float(hi)
+
+
 def _forward_batch(model: RangeSegNet, imgs: NDArray[np.float32], mean: NDArray[np.float32],
                    std: NDArray[np.float32]) -> torch.Tensor:
     x = network_input(imgs, imgs[:, 0] > 0, mean, std, model.spec.in_channels)

@@ -15,7 +15,7 @@ from sgm_odometry.segmentation.model import SegNetSpec
 from sgm_odometry.segmentation.projection import ProjectionParams
 from sgm_odometry.segmentation.segmenter import load_weights
 from sgm_odometry.segmentation.training import (
-    TrainSettings, class_weights, confusion, iou_from_confusion, lovasz_softmax, miou, train_segmenter,
+    TrainSettings, class_weights, confusion, iou_from_confusion, lovasz_softmax, miou, miou_interval, train_segmenter,
 )
 from sgm_odometry.types import Scan
 
@@ -52,6 +52,18 @@ def test_iou_and_miou_over_present_classes() -> None:
     iou = iou_from_confusion(cm)
     assert np.isclose(iou[1], 0.5) and np.isclose(iou[2], 0.75) and np.isnan(iou[3]) and np.isnan(iou[0])
     assert np.isclose(miou(iou, [1, 2, 3], cm.sum(1)), 0.625)
+
+
+def test_miou_interval_resamples_the_scans() -> None:
+    good = confusion(np.array([1, 1, 2, 2]), np.array([1, 1, 2, 2]), 4)  # mIoU 1
+    bad = confusion(np.array([2, 2, 1, 1]), np.array([1, 1, 2, 2]), 4)  # mIoU 0
+    assert miou_interval(np.stack([good] * 5), [1, 2]) == (1.0, 1.0)  # identical scans: no spread
+    lo, hi = miou_interval(np.stack([good] * 10 + [bad] * 10), [1, 2])
+    point = miou(iou_from_confusion(sum([good] * 10 + [bad] * 10)), [1, 2], (good * 20).sum(1))
+    assert 0.0 < lo < point < hi < 1.0
+    lo_many, hi_many = miou_interval(np.stack([good] * 100 + [bad] * 100), [1, 2])
+    assert hi_many - lo_many < hi - lo  # more scans, narrower interval
+    assert np.isnan(miou_interval(np.zeros((0, 4, 4)), [1, 2])[0])
 
 
 def test_select_frames_and_seeds() -> None:
