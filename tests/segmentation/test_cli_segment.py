@@ -107,3 +107,19 @@ def test_train_world_seeds_with_kitti_data_is_a_one_line_error(tmp_path: Path, c
                "--out", str(tmp_path / "run"), "--epochs", "1", "--cache", str(tmp_path / "cache"), "--config", str(cfg)])
     err = capsys.readouterr().err
     assert rc != 0 and "train_world_seeds" in err and "Traceback" not in err
+
+
+def test_bench_segmentation_reports_objects_and_intervals(tmp_path: Path, tiny_weights: Path) -> None:
+    poses = tmp_path / "poses"
+    poses.mkdir()
+    rows = [np.r_[1, 0, 0, 0.8 * i, 0, 1, 0, 0, 0, 0, 1, 0] for i in range(6)]
+    (poses / "08.txt").write_text("\n".join(" ".join(f"{v:.6f}" for v in r) for r in rows) + "\n")
+    js = tmp_path / "seg.json"
+    assert main(["bench", "segmentation", "--weights", str(tiny_weights), "--poses-dir", str(poses), "--sequences", "08",
+                 "--frames-per-sequence", "2", "--no-pipeline", "--real", str(tmp_path / "no_real"),
+                 "--json", str(js)]) == 0
+    sim = json.loads(js.read_text())["held_out_sim"]
+    lo, hi = sim["miou_instance_95"]
+    assert 0.0 <= lo <= sim["miou_instance"] + 1e-9 and sim["miou_instance"] - 1e-9 <= hi <= 1.0
+    assert sim["gt_objects"] and all(n > 0 for n in sim["gt_objects"].values())
+    assert set(sim["gt_objects"]) <= set(sim["iou"])
