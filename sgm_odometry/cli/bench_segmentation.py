@@ -48,6 +48,16 @@ _REAL_FRAMES: list[tuple[str, int, str, str]] = (
 _OBJECT_POINTS = 100
 
 
+def _objects(train_ids: Any, instance_ids: Any) -> list[tuple[int, int]]:
+    """(train id, instance id) of the labelled objects with at least ``_OBJECT_POINTS`` points in one scan."""
+    import numpy as np
+
+    key, n_pts = np.unique(np.asarray(train_ids, dtype=np.int64) * 65536 + np.asarray(instance_ids, dtype=np.int64),
+                           return_counts=True)
+    key = key[(n_pts >= _OBJECT_POINTS) & (key % 65536 > 0) & (key // 65536 > 0)]
+    return [(int(k) // 65536, int(k) % 65536) for k in key]
+
+
 def _seqs(text: str) -> list[str]:
     return [s.strip() for s in text.split(",") if s.strip()]
 
@@ -174,10 +184,8 @@ def run(args: argparse.Namespace) -> int:
             cm_s += c
             scan_cms.append(c)
             if s.instance_id is not None and s.semantic_raw is not None:
-                key, n_pts = np.unique(lut[np.asarray(s.semantic_raw, dtype=np.int64) & 0xFFFF].astype(np.int64) * 65536
-                                       + np.asarray(s.instance_id, dtype=np.int64), return_counts=True)
-                objects.update((seq, int(k) // 65536, int(k) % 65536) for k in key[n_pts >= _OBJECT_POINTS]
-                               if k % 65536 and k // 65536)
+                objects.update((seq, c, i) for c, i in _objects(lut[np.asarray(s.semantic_raw, dtype=np.int64) & 0xFFFF],
+                                                                s.instance_id))
             if len(held_scans) < 8:
                 held_scans.append(s.points)
         cm += cm_s
