@@ -31,6 +31,7 @@ classes (``semantics.classes``), ``miou_all`` over every present train class; ``
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import Any
 
@@ -113,7 +114,7 @@ def _iou_report(cm: Any, instance_names: list[str]) -> dict[str, Any]:
 
 def _print_iou(title: str, rep: dict[str, Any], instance_names: list[str]) -> None:
     lo, hi = rep.get("miou_instance_95", (float("nan"), float("nan")))
-    ci = f" (95 % bootstrap over scans {lo:.3f}-{hi:.3f})" if lo == lo else ""
+    ci = "" if math.isnan(lo) else f" (95 % bootstrap over scans {lo:.3f}-{hi:.3f})"
     print(f"\n{title}: {rep['points']} labelled points, accuracy {rep['accuracy']:.3f}, "
           f"mIoU instance classes {rep['miou_instance']:.3f}{ci}, mIoU all present {rep['miou_all']:.3f}")
     for name, v in rep["iou"].items():
