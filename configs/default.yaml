@@ -322,6 +322,7 @@ training:
 segmentation:
   weights_path: null
   inference_threads: 1
+  inference_precision: auto
   intensity_normalisation: quantile
   knn_window: 5
   knn_k: 5

@@ -721,6 +721,10 @@ class SegmentationConfig(_Strict):
         None, description="segmenter weights (.pt); null: the weights shipped in sgm_odometry/segmentation/weights/segmenter.pt"
     )
     inference_threads: int = Field(1, ge=0, description="torch threads while segmenting (0: leave torch's setting)")
+    inference_precision: Literal["auto", "float32", "bfloat16"] = Field(
+        "auto", description="the network's arithmetic: bfloat16 is ~2x faster where the CPU multiplies it natively "
+        "(Intel AMX) and changes ~0.4 % of the pixel labels; auto: bfloat16 on such CPUs, float32 elsewhere"
+    )
     intensity_normalisation: Literal["none", "quantile", "quantile_running"] = Field(
         "quantile", description="intensity histogram matching onto the training data's reference quantiles (stored in "
         "the weights; weights without them run on raw intensities): quantile matches each scan's distribution, "

@@ -11,7 +11,7 @@ OWNERS = {
     "rerun": ("sgm_odometry/viz",),
     "gtsam": ("graph_backend",),
     "numba": ("sgm_odometry/semantics", "sgm_odometry/registration/_planar_kernels.py", "sgm_odometry/numba_threads.py",
-              "sgm_odometry/simulation/_texture_kernel.py"),
+              "sgm_odometry/simulation/_texture_kernel.py", "sgm_odometry/segmentation/_kernels.py"),
 }
 
 

@@ -14,7 +14,9 @@
 2. The labelled real SemanticKITTI frames in ``../shared/data/real`` (seq 07 frames 0-3; seq 00 frames 0-2, 52,
    4501): the same IoU. The network never saw real data, so this measures the simulation gap.
 3. Time per scan (projection + network + kNN + object vote), median wall time and thread CPU time (robust to other processes
-   on a busy machine), with ``segmentation.inference_threads`` threads, and the wall time with 2 threads.
+   on a busy machine), with ``segmentation.inference_threads`` threads, and the wall time with 2 threads. The network
+   runs in ``segmentation.inference_precision`` (``precision``); when that is bfloat16 a float32 copy is timed on the
+   same scans in turn with it (``ms_per_scan_median_2_threads_float32``).
 4. The pipeline (``runner.run_sequence``) twice on the same simulated sequence, ground-truth vs predicted labels:
    t_err, r_err, ATE, loops accepted / false, revisits closed (``pipeline``: sim 08, 400 frames, no revisit), and
    again on a stretch that revisits (``pipeline_loops``: sim 06 along the KITTI-06 trajectory, 1000 frames:
@@ -237,21 +239,38 @@ def run(args: argparse.Namespace) -> int:
     out["cpu_ms_per_scan_median"] = float(np.median(cpu_times) * 1000)  # this thread's CPU time: robust to a busy machine
     out["ms_per_scan_parts_median"] = {k: float(np.median(v) * 1000) for k, v in parts.items() if v}
     out["intensity_normalisation"] = (seg.intensity_mode if seg.intensity_reference is not None else "none")
+    out["precision"] = seg.precision
+    # 2 threads, alternating with a float32 copy when the network runs in bfloat16 (the same machine state)
+    ref = None
+    if seg.precision != "float32":
+        ref = make_segmenter(cfg.model_copy(update={"segmentation": cfg.segmentation.model_copy(
+            update={"inference_precision": "float32"})}), weights_path=args.weights)
     old = seg.threads
     seg.threads = 2
-    t2 = []
+    if ref is not None:
+        ref.threads = 2
+    t2: list[float] = []
+    t2_ref: list[float] = []
     for _rep in range(2):
         for pts in held_scans:
-            t0 = time.perf_counter()
-            seg.predict(pts)
-            t2.append(time.perf_counter() - t0)
+            for s_, acc in ((seg, t2), (ref, t2_ref)):
+                if s_ is not None:
+                    t0 = time.perf_counter()
+                    s_.predict(pts)
+                    acc.append(time.perf_counter() - t0)
     seg.threads = old
     out["ms_per_scan_median_2_threads"] = float(np.median(t2) * 1000)
-    print(f"\ntime per scan (median of {len(times)}): {out['ms_per_scan_median']:.1f} ms wall "
+    versus = ""
+    if t2_ref:
+        out["ms_per_scan_median_2_threads_float32"] = float(np.median(t2_ref) * 1000)
+        versus = (f" (float32: {out['ms_per_scan_median_2_threads_float32']:.1f} ms, "
+                  f"{out['ms_per_scan_median_2_threads_float32'] / out['ms_per_scan_median_2_threads']:.2f}x)")
+    pm = out["ms_per_scan_parts_median"]
+    print(f"\ntime per scan (median of {len(times)}), network in {seg.precision}: {out['ms_per_scan_median']:.1f} ms wall "
           f"({out['cpu_ms_per_scan_median']:.1f} ms CPU of this thread) with {old} thread(s) "
-          f"(projection {out['ms_per_scan_parts_median']['project']:.1f}, "
-          f"intensity {out['ms_per_scan_parts_median'].get('intensity', 0.0):.1f}, network {out['ms_per_scan_parts_median']['network']:.1f}, "
-          f"kNN {out['ms_per_scan_parts_median']['knn']:.1f}, object vote {out['ms_per_scan_parts_median'].get('vote', 0.0):.1f}); {out['ms_per_scan_median_2_threads']:.1f} ms with 2 threads")
+          f"(projection {pm['project']:.1f}, intensity {pm.get('intensity', 0.0):.1f}, network {pm['network']:.1f}, "
+          f"kNN {pm['knn']:.1f}, object vote {pm.get('vote', 0.0):.1f}); "
+          f"{out['ms_per_scan_median_2_threads']:.1f} ms with 2 threads{versus}")
 
     # 4. pipeline with GT vs predicted labels
     if not args.no_pipeline:

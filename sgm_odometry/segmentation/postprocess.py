@@ -120,49 +120,14 @@ def knn_labels(range_image: NDArray[np.floating], label_image: NDArray[np.intege
     p = params or KnnParams()
     if p.window % 2 != 1 or p.window < 1:
         raise ValueError("window must be a positive odd number")
-    h, w = range_image.shape
-    r_img = np.asarray(range_image, dtype=np.float32)
-    lab_img = np.asarray(label_image, dtype=np.int64)
-    flat = np.asarray(rows, dtype=np.int64) * w + np.asarray(cols, dtype=np.int64)
-    own = lab_img.reshape(-1)[flat]
-    if flat.size == 0:
-        return own
-    pt_r = np.asarray(ranges_m, dtype=np.float32)
-    if p.all_points:
-        todo = np.arange(flat.size)
-    else:
-        todo = np.flatnonzero(np.abs(pt_r - r_img.reshape(-1)[flat]) > np.float32(p.cutoff_m))
-        if todo.size == 0:
-            return own
-    half = p.window // 2
-    # pad rows with empty pixels (range inf), wrap columns around the azimuth
-    r_pad = np.where(r_img > 0, r_img, np.float32(np.inf))
-    r_pad = np.pad(np.concatenate([r_pad[:, w - half:], r_pad, r_pad[:, :half]], axis=1), ((half, half), (0, 0)),
-                   constant_values=np.inf)
-    l_pad = np.pad(np.concatenate([lab_img[:, w - half:], lab_img, lab_img[:, :half]], axis=1), ((half, half), (0, 0)))
-    wp = w + 2 * half
-    dr, dc = np.meshgrid(np.arange(p.window), np.arange(p.window), indexing="ij")
-    offs = (dr * wp + dc).reshape(-1)  # (S*S,) offsets from the window's top-left corner
-    rr = np.asarray(rows, dtype=np.int64)[todo]
-    cc = np.asarray(cols, dtype=np.int64)[todo]
-    idx = (rr * wp + cc)[:, None] + offs[None, :]  # (M, S*S): top-left of the window is (row, col) when padded
-    dist = np.abs(r_pad.reshape(-1)[idx] - pt_r[todo][:, None])
-    k = min(p.k, dist.shape[1])
-    if k < dist.shape[1]:
-        j_k = np.argpartition(dist, k - 1, axis=1)[:, :k]
-        d_k = np.take_along_axis(dist, j_k, axis=1)
-        lab_k = l_pad.reshape(-1)[np.take_along_axis(idx, j_k, axis=1)]
-    else:
-        d_k, lab_k = dist, l_pad.reshape(-1)[idx]
-    vote = (d_k <= np.float32(p.cutoff_m)).astype(np.float32)
-    m = todo.size
-    counts = np.bincount((np.arange(m)[:, None] * n_classes + lab_k).reshape(-1), weights=vote.reshape(-1),
-                         minlength=m * n_classes).reshape(m, n_classes)
-    best = counts.argmax(axis=1)
-    has = counts.sum(axis=1) > 0
-    out = own.copy()
-    out[todo] = np.where(has, best, own[todo])
-    return out
+    if p.k < 1:
+        raise ValueError("k must be at least 1")
+    from sgm_odometry.segmentation._kernels import knn_vote
+
+    return knn_vote(np.asarray(range_image, dtype=np.float32), np.asarray(label_image, dtype=np.int64),
+                    np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64),
+                    np.asarray(ranges_m, dtype=np.float32), int(n_classes), int(p.window), int(p.k),
+                    float(p.cutoff_m), bool(p.all_points))
 
 
 @dataclass(frozen=True)

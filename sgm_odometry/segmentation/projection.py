@@ -82,21 +82,11 @@ def project(points: NDArray[np.floating], params: ProjectionParams | None = None
     if pts.ndim != 2 or pts.shape[1] < 4:
         raise ValueError(f"points must be (N, 4), got {pts.shape}")
     rows, cols, r = pixel_coordinates(pts, p)
-    h, w = p.height, p.width
-    keep = np.flatnonzero(r >= p.min_range_m)
-    flat = rows[keep] * w + cols[keep]
-    # closest range per pixel; ties go to the highest point index (deterministic)
-    best = np.full(h * w, np.inf, dtype=np.float32)
-    np.minimum.at(best, flat, r[keep])
-    win = r[keep] == best[flat]
-    pixel_point = np.full(h * w, -1, dtype=np.int64)
-    pixel_point[flat[win]] = keep[win]
-    pixel_point = pixel_point.reshape(h, w)
+    from sgm_odometry.segmentation._kernels import closest_point_per_pixel, fill_image
+
+    pixel_point = closest_point_per_pixel(rows, cols, r, float(p.min_range_m), p.height, p.width)
     mask = pixel_point >= 0
-    sel = pixel_point[mask]
-    image = np.zeros((5, h, w), dtype=np.float32)
-    image[0][mask] = r[sel]
-    image[1:, mask] = pts[sel, :4].T
+    image = fill_image(pts, r, pixel_point)
     return RangeImage(image=image, mask=mask, rows=rows, cols=cols, ranges_m=r, pixel_point=pixel_point)
 
 

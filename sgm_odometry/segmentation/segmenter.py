@@ -96,6 +96,30 @@ def network_input(image: NDArray[np.floating], mask: NDArray[np.bool_], mean: ND
     return np.concatenate(parts, axis=-3)
 
 
+#: the values of ``segmentation.inference_precision``
+PRECISIONS: tuple[str, ...] = ("auto", "float32", "bfloat16")
+
+
+def cpu_has_native_bfloat16() -> bool:
+    """True where oneDNN runs bfloat16 convolutions on matrix units (Intel AMX): about twice float32's speed.
+
+    Elsewhere bfloat16 is emulated or converted and no faster, so ``auto`` keeps float32 there.
+    """
+    try:
+        return bool(torch.cpu._is_amx_tile_supported())  # private in torch 2.x; absent: assume no AMX
+    except Exception:  # noqa: BLE001
+        return False
+
+
+def resolve_precision(requested: str) -> str:
+    """``float32`` or ``bfloat16`` for a ``segmentation.inference_precision`` value (``auto`` asks the CPU)."""
+    if requested not in PRECISIONS:
+        raise ValueError(f"inference precision {requested!r}: {' | '.join(PRECISIONS)}")
+    if requested == "auto":
+        return "bfloat16" if cpu_has_native_bfloat16() else "float32"
+    return requested
+
+
 @contextmanager
 def _torch_threads(n: int):  # type: ignore[no-untyped-def]
     old = torch.get_num_threads()
@@ -193,14 +217,18 @@ class Segmenter:
             (:func:`~sgm_odometry.segmentation.postprocess.object_vote`); None: no vote.
         see_through_fix: before the kNN clean-up, pixels seen through a fence take their best other class
             (:func:`~sgm_odometry.segmentation.postprocess.see_through`); None: no fix.
+        precision: the network's arithmetic, ``float32``, ``bfloat16`` or ``auto`` (:func:`resolve_precision`);
+            the chosen one is :attr:`precision`.
     """
 
     def __init__(self, model: RangeSegNet, projection: ProjectionParams, channel_mean: NDArray[np.floating],
                  channel_std: NDArray[np.floating], knn: KnnParams | None = None, threads: int = 1,
                  intensity_reference: NDArray[np.floating] | None = None, intensity_bins: int = DEFAULT_BINS,
                  intensity_mode: str = "quantile", object_vote: ObjectVoteParams | None = None,
-                 see_through_fix: SeeThroughParams | None = None) -> None:
-        self.model = fuse_batchnorm(model).to(memory_format=torch.channels_last)
+                 see_through_fix: SeeThroughParams | None = None, precision: str = "float32") -> None:
+        self.precision = resolve_precision(precision)
+        self._dtype = torch.bfloat16 if self.precision == "bfloat16" else torch.float32
+        self.model = fuse_batchnorm(model).to(dtype=self._dtype, memory_format=torch.channels_last)
         self.projection = projection
         self.mean = np.asarray(channel_mean, dtype=np.float32)
         self.std = np.asarray(channel_std, dtype=np.float32)
@@ -225,8 +253,8 @@ class Segmenter:
         """(n_classes, H, W) logits of a projected scan."""
         x = torch.from_numpy(network_input(rimg.image, rimg.mask, self.mean, self.std, self.model.spec.in_channels)[None])
         with _torch_threads(self.threads), torch.inference_mode():
-            out = self.model(x.contiguous(memory_format=torch.channels_last))
-        return out[0].float().numpy()
+            out = self.model(x.to(self._dtype).contiguous(memory_format=torch.channels_last))
+            return out[0].float().numpy()
 
     def predict_train(self, points: NDArray[np.floating]) -> NDArray[np.int64]:
         """(N,) SemanticKITTI train ids (1..19) of (N, 4) points (x, y, z [m], intensity; LiDAR frame)."""
@@ -243,8 +271,9 @@ class Segmenter:
                                                          self.intensity_bins)
         t1b = time.perf_counter()
         logits = self.pixel_logits(rimg)
-        logits[0] = -np.inf  # never predict 'unlabelled'
-        lab_img = logits.argmax(axis=0)
+        from sgm_odometry.segmentation._kernels import best_class
+
+        lab_img = best_class(logits, 1)  # never 'unlabelled'
         if self.see_through_fix is not None:
             lab_img = see_through(rimg.image[0], lab_img, logits, self.see_through_fix)
         t2 = time.perf_counter()
@@ -300,7 +329,9 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
     mode = "quantile"
     vote = None
     through = None
+    precision = "auto"
     if seg is not None:
+        precision = getattr(seg, "inference_precision", "auto")
         knn = KnnParams(window=seg.knn_window, k=seg.knn_k, cutoff_m=seg.knn_cutoff_m, all_points=seg.knn_all_points)
         threads = seg.inference_threads
         mode = getattr(seg, "intensity_normalisation", "quantile")
@@ -323,7 +354,7 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
     s = Segmenter(model, ProjectionParams(**meta["projection"]), meta["channel_mean"], meta["channel_std"], knn=knn,
                   threads=threads, intensity_reference=ref, intensity_bins=bins,
                   intensity_mode=mode if mode != "none" else "quantile", object_vote=vote,
-                  see_through_fix=through)
+                  see_through_fix=through, precision=precision)
     s.metadata = meta
-    log.info("segmenter weights %s (%s)", path, meta.get("extra", {}).get("summary", ""))
+    log.info("segmenter weights %s (%s), %s", path, meta.get("extra", {}).get("summary", ""), s.precision)
     return s

@@ -8,7 +8,7 @@ import torch
 
 from sgm_odometry.config import config_from_dict
 from sgm_odometry.datasets.predicted import PredictedLabelsDataset
-from sgm_odometry.errors import ModelError
+from sgm_odometry.errors import ConfigError, ModelError
 from sgm_odometry.labelmap import semantic_kitti
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec
 from sgm_odometry.segmentation.segmenter import load_weights, make_segmenter, network_input, row_curvature, train_to_raw_lut
@@ -189,3 +189,28 @@ def test_grown_network_starts_as_the_source_and_then_trains_its_new_blocks() -> 
                 SegNetSpec(in_channels=5, widths=(4, 8, 8), blocks=(0, 1))):
         with pytest.raises(ValueError):
             grow_from(src, bad)
+
+
+def test_inference_precision_from_the_config_and_bfloat16_logits_follow_float32(tiny_weights: Path) -> None:
+    from sgm_odometry.segmentation.projection import project
+    from sgm_odometry.segmentation.segmenter import cpu_has_native_bfloat16, resolve_precision
+
+    assert resolve_precision("float32") == "float32" and resolve_precision("bfloat16") == "bfloat16"
+    assert resolve_precision("auto") == ("bfloat16" if cpu_has_native_bfloat16() else "float32")
+    with pytest.raises(ValueError, match="float16"):
+        resolve_precision("float16")
+    with pytest.raises(ConfigError, match="inference_precision"):
+        config_from_dict({"segmentation": {"inference_precision": "float16"}})
+
+    def seg(precision: str):  # type: ignore[no-untyped-def]
+        cfg = config_from_dict({"segmentation": {"inference_precision": precision}})
+        return make_segmenter(cfg, weights_path=tiny_weights)
+
+    s32, s16 = seg("float32"), seg("bfloat16")
+    assert (s32.precision, s16.precision) == ("float32", "bfloat16")
+    assert next(s16.model.parameters()).dtype == torch.bfloat16
+    rimg = project(ring_scan(np.random.default_rng(2)), s32.projection)
+    l32, l16 = s32.pixel_logits(rimg), s16.pixel_logits(rimg)
+    assert l16.dtype == np.float32 and l16.shape == l32.shape
+    assert not np.array_equal(l16, l32)  # really another arithmetic
+    np.testing.assert_allclose(l16, l32, atol=0.05 * float(np.abs(l32).max()))  # bfloat16 keeps 8 bits of mantissa
