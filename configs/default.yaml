@@ -388,3 +388,4 @@ segmentation:
     intensity_field: 0.0
     max_minutes: 55.0
     threads: 1
+    precision: auto

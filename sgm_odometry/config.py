@@ -712,6 +712,10 @@ class SegmentationTrainingConfig(_Strict):
     )
     max_minutes: float = Field(55.0, ge=0.0, description="wall-clock budget of one training run (0: none)")
     threads: int = Field(1, ge=0, description="torch threads while training (0: leave torch's setting)")
+    precision: Literal["auto", "float32", "bfloat16"] = Field(
+        "auto", description="arithmetic of the training passes: bfloat16 autocast (float32 weights and optimiser) is "
+        "~2x faster where the CPU multiplies bfloat16 natively (Intel AMX); auto: bfloat16 on such CPUs"
+    )
 
 
 class SegmentationConfig(_Strict):

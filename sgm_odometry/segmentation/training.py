@@ -52,7 +52,13 @@ from sgm_odometry.segmentation.dataset import (
 from sgm_odometry.segmentation.intensity import MODES, normalise_image_intensity, reference_quantiles, sequence_quantiles
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec, grow_from
 from sgm_odometry.segmentation.projection import ProjectionParams
-from sgm_odometry.segmentation.segmenter import load_weights, network_input, save_weights, weights_intensity_reference
+from sgm_odometry.segmentation.segmenter import (
+    load_weights,
+    network_input,
+    resolve_precision,
+    save_weights,
+    weights_intensity_reference,
+)
 
 log = logging.getLogger(__name__)
 
@@ -73,6 +79,9 @@ class TrainSettings:
     threads: int = 1
     seed: int = 0
     rare_class_crops: float = 0.0
+    #: arithmetic of the forward and backward passes: float32, or bfloat16 autocast (float32 weights and
+    #: optimiser; ~2x faster on CPUs with Intel AMX); ``auto`` picks bfloat16 on those
+    precision: str = "float32"
     augment: AugmentSettings = field(default_factory=AugmentSettings)
 
 
@@ -143,19 +152,17 @@ def lovasz_softmax(probs: torch.Tensor, labels: torch.Tensor, ignore: int = 0) -
     probs, labels = probs[keep], labels[keep]
     if labels.numel() == 0:
         return probs.sum() * 0.0
-    losses = []
-    for c in torch.unique(labels):
-        fg = (labels == c).float()
-        err = (fg - probs[:, c]).abs()
-        err_sorted, perm = torch.sort(err, descending=True)
-        fg_sorted = fg[perm]
-        gts = fg_sorted.sum()
-        inter = gts - fg_sorted.cumsum(0)
-        union = gts + (1.0 - fg_sorted).cumsum(0)
-        jac = 1.0 - inter / union
-        grad = torch.cat([jac[:1], jac[1:] - jac[:-1]])
-        losses.append(torch.dot(err_sorted, grad))
-    return torch.stack(losses).mean()
+    classes = torch.unique(labels)  # (K,) present classes, sorted all at once along the pixels
+    fg = (classes[:, None] == labels[None, :]).to(probs.dtype)  # (K, P)
+    err = (fg - probs[:, classes].T).abs()
+    err_sorted, perm = torch.sort(err, dim=1, descending=True)
+    fg_sorted = torch.gather(fg, 1, perm)
+    gts = fg_sorted.sum(1, keepdim=True)
+    inter = gts - fg_sorted.cumsum(1)
+    union = gts + (1.0 - fg_sorted).cumsum(1)
+    jac = 1.0 - inter / union
+    grad = torch.cat([jac[:, :1], jac[:, 1:] - jac[:, :-1]], dim=1)
+    return (err_sorted * grad).sum(1).mean()
 
 
 def confusion(pred: NDArray[np.integer], gt: NDArray[np.integer], n: int = N_TRAIN_CLASSES) -> NDArray[np.int64]:
@@ -209,16 +216,21 @@ def miou_interval(confusions: NDArray[np.integer], class_ids: Sequence[int], lev
 
 
 def _forward_batch(model: RangeSegNet, imgs: NDArray[np.float32], mean: NDArray[np.float32],
-                   std: NDArray[np.float32]) -> torch.Tensor:
+                   std: NDArray[np.float32], precision: str = "float32") -> torch.Tensor:
+    """(B, n_classes, H, W) float32 logits of (B, 5, H, W) images; ``bfloat16``: the network runs under autocast."""
     x = network_input(imgs, imgs[:, 0] > 0, mean, std, model.spec.in_channels)
-    return model(torch.from_numpy(x).contiguous(memory_format=torch.channels_last))
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bfloat16"):
+        out = model(torch.from_numpy(x).contiguous(memory_format=torch.channels_last))
+    return out.float()
 
 
 def validate(model: RangeSegNet, seqs: Sequence[CachedSequence], mean: NDArray[np.float32], std: NDArray[np.float32],
              weights: torch.Tensor, instance_ids: Sequence[int], batch_size: int = 4,
              intensity_ref: NDArray[np.floating] | None = None,
-             intensity_sources: Sequence[NDArray[np.floating] | None] | None = None) -> dict[str, Any]:
-    """Pixel-level validation on full range images: loss, per-class IoU, mIoU (instance classes / all present)."""
+             intensity_sources: Sequence[NDArray[np.floating] | None] | None = None,
+             precision: str = "float32") -> dict[str, Any]:
+    """Pixel-level validation on full range images: loss, per-class IoU, mIoU (instance classes / all present);
+    the network runs in ``precision`` (float32 or bfloat16 autocast)."""
     model.eval()
     cm = np.zeros((N_TRAIN_CLASSES, N_TRAIN_CLASSES), dtype=np.int64)
     loss_sum, n = 0.0, 0
@@ -229,7 +241,7 @@ def validate(model: RangeSegNet, seqs: Sequence[CachedSequence], mean: NDArray[n
                 imgs = normalise_image_intensity(np.asarray(s.images[i:i + batch_size], dtype=np.float32), intensity_ref,
                                                  source=src)
                 labs = torch.from_numpy(np.asarray(s.labels[i:i + batch_size], dtype=np.int64))
-                logits = _forward_batch(model, imgs, mean, std)
+                logits = _forward_batch(model, imgs, mean, std, precision)
                 loss_sum += float(F.cross_entropy(logits, labs, weight=weights, ignore_index=0)) * imgs.shape[0]
                 n += imgs.shape[0]
                 logits[:, 0] = -float("inf")
@@ -291,6 +303,8 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
                     intensity_normalisation: str = "none", init_weights: Path | str | None = None) -> TrainResult:
     """Train (or resume) a segmenter; see the module docstring for the files written."""
     st = settings or TrainSettings()
+    if st.precision not in ("float32", "bfloat16"):
+        raise ModelError(f"training precision {st.precision!r}: float32 or bfloat16 (resolve auto first)")
     if intensity_normalisation not in MODES:
         raise ModelError(f"intensity_normalisation {intensity_normalisation!r}: use one of {', '.join(MODES)}")
     out = Path(out_dir)
@@ -394,15 +408,16 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
                 labs.append(lb)
             x = np.stack(imgs)
             y = torch.from_numpy(np.stack(labs))
-            logits = _forward_batch(model, x, mean, std)
+            logits = _forward_batch(model, x, mean, std, st.precision)
             loss = F.cross_entropy(logits, y, weight=weights, ignore_index=0)
             if st.lovasz_weight > 0:
-                probs = logits.softmax(1).permute(0, 2, 3, 1).reshape(-1, logits.shape[1])
                 flat = y.reshape(-1)
                 lab_idx = torch.nonzero(flat > 0).squeeze(1)
                 if st.lovasz_pixels > 0 and lab_idx.numel() > st.lovasz_pixels:  # sorting every pixel is slow
                     lab_idx = lab_idx[torch.randperm(lab_idx.numel())[: st.lovasz_pixels]]
-                loss = loss + st.lovasz_weight * lovasz_softmax(probs[lab_idx], flat[lab_idx])
+                # the softmax of the sampled pixels only (a fifth of the batch's: ~40 ms less per step)
+                probs = logits.permute(0, 2, 3, 1).reshape(-1, logits.shape[1])[lab_idx].softmax(1)
+                loss = loss + st.lovasz_weight * lovasz_softmax(probs, flat[lab_idx])
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -414,7 +429,8 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
         t_v = time.perf_counter()
         rec: dict[str, Any] = {"epoch": epoch, "steps": step, "train_loss": float(np.mean(losses)),
                                "lr": opt.param_groups[0]["lr"], "train_s": t_train}
-        rec.update(validate(model, val, mean, std, weights, instance_ids, intensity_ref=iref, intensity_sources=src_val))
+        rec.update(validate(model, val, mean, std, weights, instance_ids, intensity_ref=iref, intensity_sources=src_val,
+                            precision=st.precision))
         rec["val_s"] = time.perf_counter() - t_v
         rec["elapsed_s"] = elapsed0 + time.perf_counter() - t_start
         history.append(rec)
@@ -495,6 +511,7 @@ def train_from_config(config: Any, source: Any, out_dir: Path | str, *, resume: 
         raise ModelError("segmentation.training.blocks needs len(widths) - 1 entries")
     st = TrainSettings(epochs=epochs or tc.epochs, steps_per_epoch=tc.steps_per_epoch, batch_size=tc.batch_size, lr=tc.lr,
                        lovasz_weight=tc.lovasz_weight, threads=tc.threads, seed=seed, rare_class_crops=tc.rare_class_crops,
+                       precision=resolve_precision(tc.precision),
                        max_minutes=tc.max_minutes if max_minutes is None else float(max_minutes),
                        augment=AugmentSettings(flip_y_prob=tc.flip_y_prob, max_dropout=tc.max_dropout,
                                                crop_width=tc.crop_width, intensity_scale=tc.intensity_scale,

@@ -179,3 +179,16 @@ def test_training_with_rare_class_crops_runs(tmp_path: Path) -> None:
     assert res.epochs_done == 1
     _, meta = load_weights(res.weights_path)
     assert meta["extra"]["train_settings"]["rare_class_crops"] == 1.0
+
+
+def test_training_in_bfloat16_learns_keeps_float32_weights_and_checks_the_precision(tmp_path: Path) -> None:
+    train, val, spec, st = _toy_run(tmp_path, epochs=3, steps_per_epoch=12)
+    st16 = TrainSettings(**{**st.__dict__, "precision": "bfloat16"})
+    res = train_segmenter(train, val, tmp_path / "bf16", ProjectionParams(width=64), ["building"], spec, st16)
+    assert res.history[-1]["val_iou"]["building"] > 0.8
+    model, meta = load_weights(res.weights_path)
+    assert meta["extra"]["train_settings"]["precision"] == "bfloat16"
+    assert all(p.dtype == torch.float32 for p in model.parameters())  # autocast: float32 master weights
+    with pytest.raises(ModelError, match="precision"):
+        train_segmenter(train, val, tmp_path / "bad", ProjectionParams(width=64), ["building"], spec,
+                        TrainSettings(**{**st.__dict__, "precision": "auto"}))
