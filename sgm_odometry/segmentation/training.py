@@ -80,7 +80,7 @@ class TrainSettings:
     seed: int = 0
     rare_class_crops: float = 0.0
     #: arithmetic of the forward and backward passes: float32, or bfloat16 autocast (float32 weights and
-    #: optimiser; ~2x faster on CPUs with Intel AMX); ``auto`` picks bfloat16 on those
+    #: optimiser; ~2x faster on CPUs with Intel AMX); the config's ``auto`` is resolved before (train_from_config)
     precision: str = "float32"
     augment: AugmentSettings = field(default_factory=AugmentSettings)
 
@@ -415,7 +415,7 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
                 lab_idx = torch.nonzero(flat > 0).squeeze(1)
                 if st.lovasz_pixels > 0 and lab_idx.numel() > st.lovasz_pixels:  # sorting every pixel is slow
                     lab_idx = lab_idx[torch.randperm(lab_idx.numel())[: st.lovasz_pixels]]
-                # the softmax of the sampled pixels only (a fifth of the batch's: ~40 ms less per step)
+                # the softmax of the sampled pixels only (16 384 of the default batch's 262 144: ~30 ms less per step)
                 probs = logits.permute(0, 2, 3, 1).reshape(-1, logits.shape[1])[lab_idx].softmax(1)
                 loss = loss + st.lovasz_weight * lovasz_softmax(probs, flat[lab_idx])
             opt.zero_grad(set_to_none=True)
