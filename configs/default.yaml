@@ -323,6 +323,7 @@ segmentation:
   weights_path: null
   inference_threads: 1
   inference_precision: auto
+  test_time_flip: true
   intensity_normalisation: quantile
   knn_window: 5
   knn_k: 5

@@ -729,6 +729,12 @@ class SegmentationConfig(_Strict):
         "auto", description="the network's arithmetic: bfloat16 is ~2x faster where the CPU multiplies it natively "
         "(Intel AMX) and changes ~0.4 % of the pixel labels; auto: bfloat16 on such CPUs, float32 elsewhere"
     )
+    test_time_flip: bool | Literal["auto"] = Field(
+        "auto", description="also segment the scan mirrored about the x-z plane (y -> -y, as the training's flip "
+        "augmentation) in the same network batch and average the two logit images: +0.005 held-out sim and +0.008 "
+        "real mIoU for one more network pass (~6 ms per scan in bfloat16 with 2 threads, ~15 ms in float32); auto: on "
+        "where the network runs in bfloat16 (inference_precision), so a CPU without AMX stays within 40 ms per scan"
+    )
     intensity_normalisation: Literal["none", "quantile", "quantile_running"] = Field(
         "quantile", description="intensity histogram matching onto the training data's reference quantiles (stored in "
         "the weights; weights without them run on raw intensities): quantile matches each scan's distribution, "

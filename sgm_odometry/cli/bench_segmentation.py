@@ -15,8 +15,10 @@
    4501): the same IoU. The network never saw real data, so this measures the simulation gap.
 3. Time per scan (projection + network + kNN + object vote), median wall time and thread CPU time (robust to other processes
    on a busy machine), with ``segmentation.inference_threads`` threads, and the wall time with 2 threads. The network
-   runs in ``segmentation.inference_precision`` (``precision``); when that is bfloat16 a float32 copy is timed on the
-   same scans in turn with it (``ms_per_scan_median_2_threads_float32``).
+   runs in ``segmentation.inference_precision`` (``precision``), with the mirror image averaged where
+   ``test_time_flip`` is on. Copies that differ in one setting are timed on the same scans in turn with it: in
+   float32 when the network runs in bfloat16 (``ms_per_scan_median_2_threads_float32``), with one network pass
+   when the mirror image is averaged (``ms_per_scan_median_2_threads_one_pass``).
 4. The pipeline (``runner.run_sequence``) twice on the same simulated sequence, ground-truth vs predicted labels:
    t_err, r_err, ATE, loops accepted / false, revisits closed (``pipeline``: sim 08, 400 frames, no revisit), and
    again on a stretch that revisits (``pipeline_loops``: sim 06 along the KITTI-06 trajectory, 1000 frames:
@@ -240,37 +242,40 @@ def run(args: argparse.Namespace) -> int:
     out["ms_per_scan_parts_median"] = {k: float(np.median(v) * 1000) for k, v in parts.items() if v}
     out["intensity_normalisation"] = (seg.intensity_mode if seg.intensity_reference is not None else "none")
     out["precision"] = seg.precision
-    # 2 threads, alternating with a float32 copy when the network runs in bfloat16 (the same machine state)
-    ref = None
+    out["test_time_flip"] = seg.test_time_flip
+    # 2 threads, in turn with copies that differ in one setting each (the same machine state): float32 when the
+    # network runs in bfloat16, one network pass when the mirror image is averaged
+    refs: dict[str, Any] = {}
     if seg.precision != "float32":
-        ref = make_segmenter(cfg.model_copy(update={"segmentation": cfg.segmentation.model_copy(
-            update={"inference_precision": "float32"})}), weights_path=args.weights)
+        refs["float32"] = _variant(cfg, args, inference_precision="float32", test_time_flip=seg.test_time_flip)
+    if seg.test_time_flip:
+        refs["one_pass"] = _variant(cfg, args, inference_precision=seg.precision, test_time_flip=False)
     old = seg.threads
-    seg.threads = 2
-    if ref is not None:
-        ref.threads = 2
-    t2: list[float] = []
-    t2_ref: list[float] = []
+    timed = {"": seg} | refs
+    t2: dict[str, list[float]] = {k: [] for k in timed}
+    for s_ in timed.values():
+        s_.threads = 2
     for _rep in range(2):
         for pts in held_scans:
-            for s_, acc in ((seg, t2), (ref, t2_ref)):
-                if s_ is not None:
-                    t0 = time.perf_counter()
-                    s_.predict(pts)
-                    acc.append(time.perf_counter() - t0)
+            for key, s_ in timed.items():
+                t0 = time.perf_counter()
+                s_.predict(pts)
+                t2[key].append(time.perf_counter() - t0)
     seg.threads = old
-    out["ms_per_scan_median_2_threads"] = float(np.median(t2) * 1000)
-    versus = ""
-    if t2_ref:
-        out["ms_per_scan_median_2_threads_float32"] = float(np.median(t2_ref) * 1000)
-        versus = (f" (float32: {out['ms_per_scan_median_2_threads_float32']:.1f} ms, "
-                  f"{out['ms_per_scan_median_2_threads_float32'] / out['ms_per_scan_median_2_threads']:.2f}x)")
+    out["ms_per_scan_median_2_threads"] = float(np.median(t2[""]) * 1000)
+    versus = []
+    for key in refs:
+        ms = out[f"ms_per_scan_median_2_threads_{key}"] = float(np.median(t2[key]) * 1000)
+        versus.append(f"{key.replace('_', ' ')}: {ms:.1f} ms, {ms / out['ms_per_scan_median_2_threads']:.2f}x")
+    versus_txt = f" ({'; '.join(versus)})" if versus else ""
     pm = out["ms_per_scan_parts_median"]
-    print(f"\ntime per scan (median of {len(times)}), network in {seg.precision}: {out['ms_per_scan_median']:.1f} ms wall "
+    flip_txt = ", mirror image averaged" if seg.test_time_flip else ""
+    print(f"\ntime per scan (median of {len(times)}), network in {seg.precision}{flip_txt}: "
+          f"{out['ms_per_scan_median']:.1f} ms wall "
           f"({out['cpu_ms_per_scan_median']:.1f} ms CPU of this thread) with {old} thread(s) "
           f"(projection {pm['project']:.1f}, intensity {pm.get('intensity', 0.0):.1f}, network {pm['network']:.1f}, "
           f"kNN {pm['knn']:.1f}, object vote {pm.get('vote', 0.0):.1f}); "
-          f"{out['ms_per_scan_median_2_threads']:.1f} ms with 2 threads{versus}")
+          f"{out['ms_per_scan_median_2_threads']:.1f} ms with 2 threads{versus_txt}")
 
     # 4. pipeline with GT vs predicted labels
     if not args.no_pipeline:
@@ -279,6 +284,14 @@ def run(args: argparse.Namespace) -> int:
             out["pipeline_loops"] = _pipeline(args, cfg, seg, poses_dir, seed, args.loop_sequence, args.loop_frames, "loops_")
     write_json(args.json, out)
     return 0
+
+
+def _variant(cfg: Any, args: argparse.Namespace, **segmentation: Any) -> Any:
+    """The benchmarked segmenter with other ``segmentation`` settings (same weights)."""
+    from sgm_odometry.segmentation.segmenter import make_segmenter
+
+    return make_segmenter(cfg.model_copy(update={"segmentation": cfg.segmentation.model_copy(update=segmentation)}),
+                          weights_path=args.weights)
 
 
 def _pipeline(args: argparse.Namespace, cfg: Any, seg: Any, poses_dir: Path, seed: int, seq: str, n_frames: int,

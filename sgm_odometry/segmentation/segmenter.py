@@ -96,6 +96,20 @@ def network_input(image: NDArray[np.floating], mask: NDArray[np.bool_], mean: ND
     return np.concatenate(parts, axis=-3)
 
 
+def mirrored_input(x: torch.Tensor, mean_y: float, std_y: float) -> torch.Tensor:
+    """(B, C, H, W) network input of the scans mirrored about the x-z plane, from (B, C, H, W) :func:`network_input`.
+
+    y -> -y mirrors the azimuth about the forward column, so the mirror image is the range image with its columns
+    reversed (column c -> W - 1 - c) and its y channel negated: the training's flip augmentation
+    (:func:`~sgm_odometry.segmentation.dataset.augment`). On the normalised input, channel 2 ``(y - mean_y) /
+    std_y`` becomes ``(-y - mean_y) / std_y`` on valid pixels (the mask is channel 5); the row curvature is
+    unchanged by the reversal. Undo the mirror on the network's output by reversing its columns.
+    """
+    xf = torch.flip(x, dims=(-1,))
+    xf[:, 2] = -xf[:, 2] - (2.0 * mean_y / std_y) * xf[:, 5]
+    return xf
+
+
 #: the values of ``segmentation.inference_precision``
 PRECISIONS: tuple[str, ...] = ("auto", "float32", "bfloat16")
 
@@ -118,6 +132,16 @@ def resolve_precision(requested: str) -> str:
     if requested == "auto":
         return "bfloat16" if cpu_has_native_bfloat16() else "float32"
     return requested
+
+
+def resolve_test_time_flip(requested: bool | str, precision: str) -> bool:
+    """Whether to average the mirror image's logits (``segmentation.test_time_flip``): ``auto`` turns it on where
+    the network runs in bfloat16 (resolved ``precision``), where the second pass costs ~6 ms, not ~15."""
+    if isinstance(requested, bool):
+        return requested
+    if requested != "auto":
+        raise ValueError(f"test_time_flip {requested!r}: true, false or auto")
+    return resolve_precision(precision) == "bfloat16"
 
 
 @contextmanager
@@ -219,14 +243,19 @@ class Segmenter:
             (:func:`~sgm_odometry.segmentation.postprocess.see_through`); None: no fix.
         precision: the network's arithmetic, ``float32``, ``bfloat16`` or ``auto`` (:func:`resolve_precision`);
             the chosen one is :attr:`precision`.
+        test_time_flip: also run the network on the scan mirrored about the x-z plane (y -> -y, the training's
+            flip augmentation) in the same batch and average the two logit images (:func:`mirrored_input`); ``auto``:
+            :func:`resolve_test_time_flip`. The chosen setting is :attr:`test_time_flip`.
     """
 
     def __init__(self, model: RangeSegNet, projection: ProjectionParams, channel_mean: NDArray[np.floating],
                  channel_std: NDArray[np.floating], knn: KnnParams | None = None, threads: int = 1,
                  intensity_reference: NDArray[np.floating] | None = None, intensity_bins: int = DEFAULT_BINS,
                  intensity_mode: str = "quantile", object_vote: ObjectVoteParams | None = None,
-                 see_through_fix: SeeThroughParams | None = None, precision: str = "float32") -> None:
+                 see_through_fix: SeeThroughParams | None = None, precision: str = "float32",
+                 test_time_flip: bool | str = False) -> None:
         self.precision = resolve_precision(precision)
+        self.test_time_flip = resolve_test_time_flip(test_time_flip, self.precision)
         self._dtype = torch.bfloat16 if self.precision == "bfloat16" else torch.float32
         self.model = fuse_batchnorm(model).to(dtype=self._dtype, memory_format=torch.channels_last)
         self.projection = projection
@@ -250,11 +279,16 @@ class Segmenter:
         self.last_timing_s: dict[str, float] = {}
 
     def pixel_logits(self, rimg: RangeImage) -> NDArray[np.float32]:
-        """(n_classes, H, W) logits of a projected scan."""
+        """(n_classes, H, W) logits of a projected scan (with :attr:`test_time_flip`, the mean of the scan's and
+        its mirror image's)."""
         x = torch.from_numpy(network_input(rimg.image, rimg.mask, self.mean, self.std, self.model.spec.in_channels)[None])
         with _torch_threads(self.threads), torch.inference_mode():
-            out = self.model(x.to(self._dtype).contiguous(memory_format=torch.channels_last))
-            return out[0].float().numpy()
+            if self.test_time_flip:
+                x = torch.cat([x, mirrored_input(x, float(self.mean[2]), float(self.std[2]))])
+            out = self.model(x.to(self._dtype).contiguous(memory_format=torch.channels_last)).float()
+            if self.test_time_flip:
+                return ((out[0] + torch.flip(out[1], dims=(-1,))) * 0.5).numpy()
+            return out[0].numpy()
 
     def predict_train(self, points: NDArray[np.floating]) -> NDArray[np.int64]:
         """(N,) SemanticKITTI train ids (1..19) of (N, 4) points (x, y, z [m], intensity; LiDAR frame)."""
@@ -330,8 +364,10 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
     vote = None
     through = None
     precision = "auto"
+    flip: bool | str = False
     if seg is not None:
         precision = getattr(seg, "inference_precision", "auto")
+        flip = getattr(seg, "test_time_flip", "auto")
         knn = KnnParams(window=seg.knn_window, k=seg.knn_k, cutoff_m=seg.knn_cutoff_m, all_points=seg.knn_all_points)
         threads = seg.inference_threads
         mode = getattr(seg, "intensity_normalisation", "quantile")
@@ -354,7 +390,7 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
     s = Segmenter(model, ProjectionParams(**meta["projection"]), meta["channel_mean"], meta["channel_std"], knn=knn,
                   threads=threads, intensity_reference=ref, intensity_bins=bins,
                   intensity_mode=mode if mode != "none" else "quantile", object_vote=vote,
-                  see_through_fix=through, precision=precision)
+                  see_through_fix=through, precision=precision, test_time_flip=flip)
     s.metadata = meta
     log.info("segmenter weights %s (%s), %s", path, meta.get("extra", {}).get("summary", ""), s.precision)
     return s

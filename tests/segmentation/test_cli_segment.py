@@ -118,7 +118,11 @@ def test_bench_segmentation_reports_objects_and_intervals(tmp_path: Path, tiny_w
     assert main(["bench", "segmentation", "--weights", str(tiny_weights), "--poses-dir", str(poses), "--sequences", "08",
                  "--frames-per-sequence", "2", "--no-pipeline", "--real", str(tmp_path / "no_real"),
                  "--json", str(js)]) == 0
-    sim = json.loads(js.read_text())["held_out_sim"]
+    out = json.loads(js.read_text())
+    sim = out["held_out_sim"]
+    # the copies timed beside it: float32 where the network runs in bfloat16, one pass where the mirror is averaged
+    assert ("ms_per_scan_median_2_threads_float32" in out) == (out["precision"] == "bfloat16")
+    assert ("ms_per_scan_median_2_threads_one_pass" in out) == out["test_time_flip"]
     lo, hi = sim["miou_instance_95"]
     assert 0.0 <= lo <= sim["miou_instance"] + 1e-9 and sim["miou_instance"] - 1e-9 <= hi <= 1.0
     assert sim["gt_objects"] and all(n > 0 for n in sim["gt_objects"].values())

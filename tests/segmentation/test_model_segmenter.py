@@ -203,7 +203,7 @@ def test_inference_precision_from_the_config_and_bfloat16_logits_follow_float32(
         config_from_dict({"segmentation": {"inference_precision": "float16"}})
 
     def seg(precision: str):  # type: ignore[no-untyped-def]
-        cfg = config_from_dict({"segmentation": {"inference_precision": precision}})
+        cfg = config_from_dict({"segmentation": {"inference_precision": precision, "test_time_flip": False}})
         return make_segmenter(cfg, weights_path=tiny_weights)
 
     s32, s16 = seg("float32"), seg("bfloat16")
@@ -214,3 +214,43 @@ def test_inference_precision_from_the_config_and_bfloat16_logits_follow_float32(
     assert l16.dtype == np.float32 and l16.shape == l32.shape
     assert not np.array_equal(l16, l32)  # really another arithmetic
     np.testing.assert_allclose(l16, l32, atol=0.05 * float(np.abs(l32).max()))  # bfloat16 keeps 8 bits of mantissa
+
+
+def test_test_time_flip_averages_the_mirror_image_and_is_mirror_equivariant(tiny_weights: Path) -> None:
+    from dataclasses import replace
+
+    from sgm_odometry.segmentation.projection import project
+    from sgm_odometry.segmentation.segmenter import mirrored_input, resolve_test_time_flip
+
+    assert resolve_test_time_flip("auto", "bfloat16") and not resolve_test_time_flip("auto", "float32")
+    assert resolve_test_time_flip(True, "float32") and not resolve_test_time_flip(False, "bfloat16")
+    with pytest.raises(ConfigError, match="test_time_flip"):
+        config_from_dict({"segmentation": {"test_time_flip": "twice"}})
+
+    def seg(flip: bool):  # type: ignore[no-untyped-def]
+        cfg = config_from_dict({"segmentation": {"inference_precision": "float32", "test_time_flip": flip}})
+        s = make_segmenter(cfg, weights_path=tiny_weights)
+        s.mean = s.mean.copy()
+        s.mean[2] = 0.3  # a y offset, which the mirrored input must respect
+        return s
+
+    flip, plain = seg(True), seg(False)
+    assert flip.test_time_flip and not plain.test_time_flip
+    rng = np.random.default_rng(3)
+    pts = ring_scan(rng)
+    pts[:, 3] = rng.uniform(0.0, 1.0, len(pts))  # content that is not mirror-symmetric
+    rimg = project(pts, flip.projection)
+    img = rimg.image[:, :, ::-1].copy()
+    img[2] = -img[2]
+    mirror = replace(rimg, image=img, mask=rimg.mask[:, ::-1].copy())
+
+    c = flip.model.spec.in_channels
+    x = torch.from_numpy(network_input(rimg.image, rimg.mask, flip.mean, flip.std, c)[None])
+    np.testing.assert_allclose(mirrored_input(x, float(flip.mean[2]), float(flip.std[2]))[0].numpy(),
+                               network_input(mirror.image, mirror.mask, flip.mean, flip.std, c), atol=1e-5)
+    p, p_mirror = plain.pixel_logits(rimg), plain.pixel_logits(mirror)
+    assert not np.allclose(p_mirror, p[:, :, ::-1], atol=1e-3)  # one network pass is not mirror-equivariant
+    f, f_mirror = flip.pixel_logits(rimg), flip.pixel_logits(mirror)
+    np.testing.assert_allclose(f, 0.5 * (p + p_mirror[:, :, ::-1]), atol=1e-4)
+    np.testing.assert_allclose(f_mirror, f[:, :, ::-1], atol=1e-4)  # the average is
+    assert flip.predict(pts).shape == (len(pts),)
