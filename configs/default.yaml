@@ -323,7 +323,8 @@ segmentation:
   weights_path: null
   inference_threads: 1
   inference_precision: auto
-  test_time_flip: true
+  inference_graph: auto
+  test_time_flip: auto
   intensity_normalisation: quantile
   knn_window: 5
   knn_k: 5

@@ -729,6 +729,12 @@ class SegmentationConfig(_Strict):
         "auto", description="the network's arithmetic: bfloat16 is ~2x faster where the CPU multiplies it natively "
         "(Intel AMX) and changes ~0.4 % of the pixel labels; auto: bfloat16 on such CPUs, float32 elsewhere"
     )
+    inference_graph: Literal["auto", "eager", "frozen", "fused"] = Field(
+        "auto", description="how the network runs: eager (the torch module), frozen (TorchScript trace + freeze, the "
+        "weights prepacked once: same logits, ~40 % faster in float32), fused (frozen with oneDNN Graph fusion: each "
+        "conv one kernel with its addition and leaky ReLU, ~2x faster than eager in bfloat16, ~0.3 % of the pixel "
+        "argmaxes change); auto: fused in bfloat16, frozen in float32. Traced per input shape on first use (~1 s)"
+    )
     test_time_flip: bool | Literal["auto"] = Field(
         "auto", description="also segment the scan mirrored about the x-z plane (y -> -y, as the training's flip "
         "augmentation) in the same network batch and average the two logit images: +0.005 held-out sim and +0.008 "

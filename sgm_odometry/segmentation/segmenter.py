@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from sgm_odometry.errors import ModelError
 from sgm_odometry.labelmap import semantic_kitti
+from sgm_odometry.segmentation.graph import InferenceGraph, resolve_graph
 from sgm_odometry.segmentation.intensity import DEFAULT_BINS, MODES, RunningIntensityMatcher, match_intensities
 from sgm_odometry.segmentation.model import RangeSegNet, SegNetSpec, fuse_batchnorm
 from sgm_odometry.segmentation.postprocess import (
@@ -246,6 +247,8 @@ class Segmenter:
         test_time_flip: also run the network on the scan mirrored about the x-z plane (y -> -y, the training's
             flip augmentation) in the same batch and average the two logit images (:func:`mirrored_input`); ``auto``:
             :func:`resolve_test_time_flip`. The chosen setting is :attr:`test_time_flip`.
+        graph: how the network runs, ``eager``, ``frozen``, ``fused`` or ``auto``
+            (:func:`~sgm_odometry.segmentation.graph.resolve_graph`); the chosen one is :attr:`graph`.
     """
 
     def __init__(self, model: RangeSegNet, projection: ProjectionParams, channel_mean: NDArray[np.floating],
@@ -253,11 +256,13 @@ class Segmenter:
                  intensity_reference: NDArray[np.floating] | None = None, intensity_bins: int = DEFAULT_BINS,
                  intensity_mode: str = "quantile", object_vote: ObjectVoteParams | None = None,
                  see_through_fix: SeeThroughParams | None = None, precision: str = "float32",
-                 test_time_flip: bool | str = False) -> None:
+                 test_time_flip: bool | str = False, graph: str = "eager") -> None:
         self.precision = resolve_precision(precision)
         self.test_time_flip = resolve_test_time_flip(test_time_flip, self.precision)
+        self.graph = resolve_graph(graph, self.precision)
         self._dtype = torch.bfloat16 if self.precision == "bfloat16" else torch.float32
         self.model = fuse_batchnorm(model).to(dtype=self._dtype, memory_format=torch.channels_last)
+        self._network = InferenceGraph(self.model, self.graph)
         self.projection = projection
         self.mean = np.asarray(channel_mean, dtype=np.float32)
         self.std = np.asarray(channel_std, dtype=np.float32)
@@ -282,10 +287,10 @@ class Segmenter:
         """(n_classes, H, W) logits of a projected scan (with :attr:`test_time_flip`, the mean of the scan's and
         its mirror image's)."""
         x = torch.from_numpy(network_input(rimg.image, rimg.mask, self.mean, self.std, self.model.spec.in_channels)[None])
-        with _torch_threads(self.threads), torch.inference_mode():
+        with _torch_threads(self.threads), torch.no_grad():
             if self.test_time_flip:
                 x = torch.cat([x, mirrored_input(x, float(self.mean[2]), float(self.std[2]))])
-            out = self.model(x.to(self._dtype).contiguous(memory_format=torch.channels_last)).float()
+            out = self._network(x.to(self._dtype).contiguous(memory_format=torch.channels_last)).float()
             if self.test_time_flip:
                 return ((out[0] + torch.flip(out[1], dims=(-1,))) * 0.5).numpy()
             return out[0].numpy()
@@ -365,8 +370,10 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
     through = None
     precision = "auto"
     flip: bool | str = False
+    graph = "auto"
     if seg is not None:
         precision = getattr(seg, "inference_precision", "auto")
+        graph = getattr(seg, "inference_graph", "auto")
         flip = getattr(seg, "test_time_flip", "auto")
         knn = KnnParams(window=seg.knn_window, k=seg.knn_k, cutoff_m=seg.knn_cutoff_m, all_points=seg.knn_all_points)
         threads = seg.inference_threads
@@ -390,7 +397,9 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
     s = Segmenter(model, ProjectionParams(**meta["projection"]), meta["channel_mean"], meta["channel_std"], knn=knn,
                   threads=threads, intensity_reference=ref, intensity_bins=bins,
                   intensity_mode=mode if mode != "none" else "quantile", object_vote=vote,
-                  see_through_fix=through, precision=precision, test_time_flip=flip)
+                  see_through_fix=through, precision=precision, test_time_flip=flip,
+                  graph=graph)
     s.metadata = meta
-    log.info("segmenter weights %s (%s), %s", path, meta.get("extra", {}).get("summary", ""), s.precision)
+    log.info("segmenter weights %s (%s), %s, %s graph%s", path, meta.get("extra", {}).get("summary", ""), s.precision,
+             s.graph, ", mirror image averaged" if s.test_time_flip else "")
     return s
