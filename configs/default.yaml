@@ -329,7 +329,7 @@ segmentation:
   knn_window: 5
   knn_k: 5
   knn_cutoff_m: 1.0
-  knn_all_points: false
+  knn_all_points: true
   object_vote_classes:
   - car
   - truck

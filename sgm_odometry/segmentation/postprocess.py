@@ -12,9 +12,11 @@ pixel neighbourhood around its own pixel (wrapping around the azimuth) is search
 range is closest to the point's range; pixels farther than ``cutoff_m`` in range do not vote. The point takes
 the majority label of the voters, or its own pixel's label when none is close enough.
 
-``all_points=False`` (the default, about 10x cheaper on the CPU) votes only for the points whose range differs
-from the point their pixel shows by more than ``cutoff_m`` (hidden points of another surface: the shown point
-and points on the same surface keep the pixel's label, which is what the vote would give them in most cases).
+``all_points=True`` (RangeNet++; the default) votes for every point: a point farther than ``cutoff_m``
+in range from the point its pixel shows (a hidden point of another surface) with its own range, the others with
+the range their pixel shows, one vote per pixel (the points of one surface in one pixel lie within centimetres).
+``all_points=False`` (~3x cheaper) votes only for the former; the others keep the pixel's label.
+Both skip the points of a valid pixel whose window holds one label (~60 % of a scan): the vote would give it.
 """
 
 from __future__ import annotations
@@ -93,14 +95,15 @@ class KnnParams:
         window: odd side of the pixel neighbourhood searched (RangeNet++: 5).
         k: voting neighbours (RangeNet++: 5).
         cutoff_m: neighbours farther than this in range do not vote (RangeNet++: 1.0).
-        all_points: every point votes (RangeNet++); False: only points farther than ``cutoff_m`` in range
-            from the point their pixel shows.
+        all_points: every point votes (RangeNet++; points within ``cutoff_m`` of their pixel's range with that
+            range, once per pixel); False: only points farther than ``cutoff_m`` in range from the point their
+            pixel shows.
     """
 
     window: int = 5
     k: int = 5
     cutoff_m: float = 1.0
-    all_points: bool = False
+    all_points: bool = True
 
 
 def knn_labels(range_image: NDArray[np.floating], label_image: NDArray[np.integer], rows: NDArray[np.integer],
