@@ -324,7 +324,7 @@ segmentation:
   inference_threads: 1
   inference_precision: auto
   inference_graph: auto
-  test_time_flip: auto
+  test_time_flip: false
   intensity_normalisation: quantile
   knn_window: 5
   knn_k: 5

@@ -735,11 +735,10 @@ class SegmentationConfig(_Strict):
         "conv one kernel with its addition and leaky ReLU, ~2x faster than eager in bfloat16, ~0.3 % of the pixel "
         "argmaxes change); auto: fused in bfloat16, frozen in float32. Traced per input shape on first use (~1 s)"
     )
-    test_time_flip: bool | Literal["auto"] = Field(
-        "auto", description="also segment the scan mirrored about the x-z plane (y -> -y, as the training's flip "
-        "augmentation) in the same network batch and average the two logit images: +0.005 held-out sim and +0.008 "
-        "real mIoU for one more network pass (~6 ms per scan in bfloat16 with 2 threads, ~15 ms in float32); auto: on "
-        "where the network runs in bfloat16 (inference_precision), so a CPU without AMX stays within 40 ms per scan"
+    test_time_flip: bool = Field(
+        False, description="also segment the scan mirrored about the x-z plane (y -> -y, as the training's flip "
+        "augmentation) in the same network batch and average the two logit images: +0.005 held-out sim and +0.007 "
+        "real mIoU for one more network pass (in bfloat16 +6-11 ms per scan with 2 threads, +16 with 1)"
     )
     intensity_normalisation: Literal["none", "quantile", "quantile_running"] = Field(
         "quantile", description="intensity histogram matching onto the training data's reference quantiles (stored in "

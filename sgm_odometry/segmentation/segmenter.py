@@ -135,16 +135,6 @@ def resolve_precision(requested: str) -> str:
     return requested
 
 
-def resolve_test_time_flip(requested: bool | str, precision: str) -> bool:
-    """Whether to average the mirror image's logits (``segmentation.test_time_flip``): ``auto`` turns it on where
-    the network runs in bfloat16 (resolved ``precision``), where the second pass costs ~6 ms, not ~15."""
-    if isinstance(requested, bool):
-        return requested
-    if requested != "auto":
-        raise ValueError(f"test_time_flip {requested!r}: true, false or auto")
-    return resolve_precision(precision) == "bfloat16"
-
-
 @contextmanager
 def _torch_threads(n: int):  # type: ignore[no-untyped-def]
     old = torch.get_num_threads()
@@ -245,8 +235,7 @@ class Segmenter:
         precision: the network's arithmetic, ``float32``, ``bfloat16`` or ``auto`` (:func:`resolve_precision`);
             the chosen one is :attr:`precision`.
         test_time_flip: also run the network on the scan mirrored about the x-z plane (y -> -y, the training's
-            flip augmentation) in the same batch and average the two logit images (:func:`mirrored_input`); ``auto``:
-            :func:`resolve_test_time_flip`. The chosen setting is :attr:`test_time_flip`.
+            flip augmentation) in the same batch and average the two logit images (:func:`mirrored_input`).
         graph: how the network runs, ``eager``, ``frozen``, ``fused`` or ``auto``
             (:func:`~sgm_odometry.segmentation.graph.resolve_graph`); the chosen one is :attr:`graph`.
     """
@@ -256,9 +245,9 @@ class Segmenter:
                  intensity_reference: NDArray[np.floating] | None = None, intensity_bins: int = DEFAULT_BINS,
                  intensity_mode: str = "quantile", object_vote: ObjectVoteParams | None = None,
                  see_through_fix: SeeThroughParams | None = None, precision: str = "float32",
-                 test_time_flip: bool | str = False, graph: str = "eager") -> None:
+                 test_time_flip: bool = False, graph: str = "eager") -> None:
         self.precision = resolve_precision(precision)
-        self.test_time_flip = resolve_test_time_flip(test_time_flip, self.precision)
+        self.test_time_flip = bool(test_time_flip)
         self.graph = resolve_graph(graph, self.precision)
         self._dtype = torch.bfloat16 if self.precision == "bfloat16" else torch.float32
         self.model = fuse_batchnorm(model).to(dtype=self._dtype, memory_format=torch.channels_last)
@@ -369,12 +358,12 @@ def make_segmenter(config: Any = None, weights_path: Path | str | None = None) -
     vote = None
     through = None
     precision = "auto"
-    flip: bool | str = False
+    flip = False
     graph = "auto"
     if seg is not None:
         precision = getattr(seg, "inference_precision", "auto")
         graph = getattr(seg, "inference_graph", "auto")
-        flip = getattr(seg, "test_time_flip", "auto")
+        flip = bool(getattr(seg, "test_time_flip", False))
         knn = KnnParams(window=seg.knn_window, k=seg.knn_k, cutoff_m=seg.knn_cutoff_m, all_points=seg.knn_all_points)
         threads = seg.inference_threads
         mode = getattr(seg, "intensity_normalisation", "quantile")

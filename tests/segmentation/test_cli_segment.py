@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from sgm_odometry.cli import main
 from sgm_odometry.cli.cmd_run import make_dataset_from_args
@@ -109,16 +110,19 @@ def test_train_world_seeds_with_kitti_data_is_a_one_line_error(tmp_path: Path, c
     assert rc != 0 and "train_world_seeds" in err and "Traceback" not in err
 
 
-def test_bench_segmentation_reports_objects_and_intervals(tmp_path: Path, tiny_weights: Path) -> None:
+@pytest.mark.parametrize("flip", [False, True])
+def test_bench_segmentation_reports_objects_and_intervals(tmp_path: Path, tiny_weights: Path, flip: bool) -> None:
     poses = tmp_path / "poses"
     poses.mkdir()
     rows = [np.r_[1, 0, 0, 0.8 * i, 0, 1, 0, 0, 0, 0, 1, 0] for i in range(6)]
     (poses / "08.txt").write_text("\n".join(" ".join(f"{v:.6f}" for v in r) for r in rows) + "\n")
+    (tmp_path / "cfg.yaml").write_text(f"segmentation:\n  test_time_flip: {str(flip).lower()}\n")
     js = tmp_path / "seg.json"
     assert main(["bench", "segmentation", "--weights", str(tiny_weights), "--poses-dir", str(poses), "--sequences", "08",
                  "--frames-per-sequence", "2", "--no-pipeline", "--real", str(tmp_path / "no_real"),
-                 "--json", str(js)]) == 0
+                 "--config", str(tmp_path / "cfg.yaml"), "--json", str(js)]) == 0
     out = json.loads(js.read_text())
+    assert out["test_time_flip"] is flip
     sim = out["held_out_sim"]
     # the copies timed beside it: float32 where the network runs in bfloat16, one pass where the mirror is averaged
     assert ("ms_per_scan_median_2_threads_float32" in out) == (out["precision"] == "bfloat16")

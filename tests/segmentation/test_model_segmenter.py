@@ -203,7 +203,7 @@ def test_inference_precision_from_the_config_and_bfloat16_logits_follow_float32(
         config_from_dict({"segmentation": {"inference_precision": "float16"}})
 
     def seg(precision: str):  # type: ignore[no-untyped-def]
-        cfg = config_from_dict({"segmentation": {"inference_precision": precision, "test_time_flip": False}})
+        cfg = config_from_dict({"segmentation": {"inference_precision": precision}})
         return make_segmenter(cfg, weights_path=tiny_weights)
 
     s32, s16 = seg("float32"), seg("bfloat16")
@@ -220,10 +220,8 @@ def test_test_time_flip_averages_the_mirror_image_and_is_mirror_equivariant(tiny
     from dataclasses import replace
 
     from sgm_odometry.segmentation.projection import project
-    from sgm_odometry.segmentation.segmenter import mirrored_input, resolve_test_time_flip
+    from sgm_odometry.segmentation.segmenter import mirrored_input
 
-    assert resolve_test_time_flip("auto", "bfloat16") and not resolve_test_time_flip("auto", "float32")
-    assert resolve_test_time_flip(True, "float32") and not resolve_test_time_flip(False, "bfloat16")
     with pytest.raises(ConfigError, match="test_time_flip"):
         config_from_dict({"segmentation": {"test_time_flip": "twice"}})
 
