@@ -750,7 +750,7 @@ class SegmentationConfig(_Strict):
     knn_cutoff_m: float = Field(1.0, gt=0.0, description="kNN clean-up: neighbours farther in range do not vote")
     knn_all_points: bool = Field(
         True, description="kNN clean-up votes for every point (RangeNet++; the points within the cutoff of the range "
-        "their pixel shows take that range's vote, once per pixel): +0.003 held-out sim, +0.013 real mIoU for ~5 ms "
+        "their pixel shows take that range's vote, once per pixel): +0.003 held-out sim, +0.014 real mIoU for ~5 ms "
         "per scan; false: only for points farther than the cutoff in range from the point their pixel shows"
     )
     object_vote_classes: list[str] = Field(
