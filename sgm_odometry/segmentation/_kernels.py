@@ -76,6 +76,16 @@ def best_class(logits: np.ndarray, first_class: int) -> np.ndarray:
 
 
 @njit(**_JIT)
+def _wrap_column(c: int, w: int) -> int:
+    """Column ``c`` of an image ``w`` wide, wrapping once around the azimuth (-w <= c < 2w)."""
+    if c < 0:
+        return c + w
+    if c >= w:
+        return c - w
+    return c
+
+
+@njit(**_JIT)
 def uniform_windows(range_image: np.ndarray, label_image: np.ndarray, window: int) -> np.ndarray:
     """(H, W) bool: the valid pixels (range > 0) of the ``window`` x ``window`` window around each pixel (rows
     clipped, columns wrapping) all carry one label; True also where the window has no valid pixel.
@@ -93,11 +103,7 @@ def uniform_windows(range_image: np.ndarray, label_image: np.ndarray, window: in
             lo = big
             hi = -1
             for dc in range(-half, half + 1):
-                cc = c + dc
-                if cc < 0:
-                    cc += w
-                elif cc >= w:
-                    cc -= w
+                cc = _wrap_column(c + dc, w)
                 if range_image[r, cc] > 0:
                     lab = label_image[r, cc]
                     lo = min(lo, lab)
@@ -133,11 +139,7 @@ def _window_vote(range_image: np.ndarray, label_image: np.ndarray, r0: int, c0: 
     one_label = True
     for rr in range(max(0, r0 - half), min(h, r0 + half + 1)):  # window order: rows, then columns
         for dc in range(-half, half + 1):
-            cc = c0 + dc
-            if cc < 0:
-                cc += w
-            elif cc >= w:
-                cc -= w
+            cc = _wrap_column(c0 + dc, w)
             rv = range_image[rr, cc]
             if not rv > 0:
                 continue

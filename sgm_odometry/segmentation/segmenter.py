@@ -305,9 +305,8 @@ class Segmenter:
         if self.see_through_fix is not None:
             lab_img = see_through(rimg.image[0], lab_img, logits, self.see_through_fix)
         t2 = time.perf_counter()
-        with _torch_threads(self.threads):
-            out = knn_labels(rimg.image[0], lab_img, rimg.rows, rimg.cols, rimg.ranges_m, logits.shape[0], self.knn,
-                             pixel_point=rimg.pixel_point)
+        out = knn_labels(rimg.image[0], lab_img, rimg.rows, rimg.cols, rimg.ranges_m, logits.shape[0], self.knn,
+                         pixel_point=rimg.pixel_point)
         t3 = time.perf_counter()
         if self.object_vote is not None:
             out = self._vote(pts[:, :3], out, logits, rimg)
