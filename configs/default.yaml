@@ -375,6 +375,16 @@ segmentation:
     lr: 0.003
     lovasz_weight: 1.0
     rare_class_crops: 0.5
+    paste_crops: 0.0
+    paste_max_objects: 3
+    paste_classes:
+    - bicycle
+    - motorcycle
+    - truck
+    - other-vehicle
+    - person
+    - bicyclist
+    - motorcyclist
     max_dropout: 0.1
     flip_y_prob: 0.5
     intensity_scale: 0.0

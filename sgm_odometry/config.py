@@ -686,6 +686,16 @@ class SegmentationTrainingConfig(_Strict):
         0.5, ge=0.0, le=1.0, description="share of the training crops centred on an instance class drawn with "
         "probability ~ 1 / sqrt(pixel frequency), in a frame that holds it (rare-class sampling; 0: crops anywhere, v1-v13)"
     )
+    paste_crops: float = Field(
+        0.0, ge=0.0, le=1.0, description="share of the training crops that get objects of paste_classes (drawn as the "
+        "rare-class crops' classes) pasted in from other training frames at random azimuths, in front of what they "
+        "hide (range-image object paste, after PolarMix; 0: off, v1-v16)"
+    )
+    paste_max_objects: int = Field(3, ge=1, le=16, description="object paste: 1 to this many objects per crop")
+    paste_classes: list[str] = Field(
+        default_factory=lambda: ["bicycle", "motorcycle", "truck", "other-vehicle", "person", "bicyclist", "motorcyclist"],
+        description="object paste: the SemanticKITTI train classes cut out and pasted (absent ones are skipped)"
+    )
     max_dropout: float = Field(0.1, ge=0.0, lt=1.0, description="a fraction uniform in [0, max] of the pixels is blanked")
     flip_y_prob: float = Field(0.5, ge=0.0, le=1.0, description="probability of mirroring a crop (y -> -y)")
     intensity_scale: float = Field(
@@ -716,6 +726,22 @@ class SegmentationTrainingConfig(_Strict):
         "auto", description="arithmetic of the training passes: bfloat16 autocast (float32 weights and optimiser) is "
         "~2x faster where the CPU multiplies bfloat16 natively (Intel AMX); auto: bfloat16 on such CPUs"
     )
+
+    @field_validator("paste_classes")
+    @classmethod
+    def _paste_train_classes(cls, v: list[str]) -> list[str]:
+        return _known_train_classes(v)
+
+
+def _known_train_classes(v: list[str]) -> list[str]:
+    """``v`` unchanged if every name is a SemanticKITTI train class, else a ValueError naming the others."""
+    from sgm_odometry.labelmap import semantic_kitti
+
+    known = set(semantic_kitti().train_names.values()) - {"unlabeled"}
+    bad = [c for c in v if c not in known]
+    if bad:
+        raise ValueError(f"unknown SemanticKITTI train classes {bad}; use names like car, truck, other-vehicle")
+    return v
 
 
 class SegmentationConfig(_Strict):
@@ -779,13 +805,7 @@ class SegmentationConfig(_Strict):
     @field_validator("object_vote_classes", "see_through_classes")
     @classmethod
     def _train_classes(cls, v: list[str]) -> list[str]:
-        from sgm_odometry.labelmap import semantic_kitti
-
-        known = set(semantic_kitti().train_names.values()) - {"unlabeled"}
-        bad = [c for c in v if c not in known]
-        if bad:
-            raise ValueError(f"unknown SemanticKITTI train classes {bad}; use names like car, truck, other-vehicle")
-        return v
+        return _known_train_classes(v)
 
 
 class Config(_Strict):

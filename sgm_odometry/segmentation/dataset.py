@@ -29,6 +29,12 @@ class boundary (shuffling the real building intensities among the building point
 with that probability (the network must also work without them). With ``intensity_reference`` the image's intensities are
 histogram-matched first (:mod:`~sgm_odometry.segmentation.intensity`), exactly as at inference, and the
 intensity scale / noise act on top of the matched values.
+
+Object paste (:func:`paste_object`, in range-image space, after PolarMix's instance rotate-pasting): one connected
+pixel region of a rare class is cut from a donor image, turned about z to a random azimuth (a column roll with x, y
+rotated, as the random yaw) and written over the target where it is nearer than what the target shows there (or the
+target pixel is empty): it hides what is behind it, and what is in front of it hides it. Its rows, so its elevation
+and range, stay the donor's.
 """
 
 from __future__ import annotations
@@ -190,6 +196,55 @@ def rare_class_index(seqs: Sequence[CachedSequence], class_ids: Sequence[int], m
     freq = counts[:, cls].sum(0) / max(1, counts[:, 1:].sum())
     p = 1.0 / np.sqrt(np.maximum(freq, 1e-12))
     return RareClassIndex(cls, p / p.sum(), tuple(where[counts[:, c] >= min_pixels] for c in cls))
+
+
+def paste_object(image: NDArray[np.float32], label: NDArray[np.int64], donor_image: NDArray[np.floating],
+                 donor_label: NDArray[np.integer], class_id: int, rng: np.random.Generator, min_pixels: int = 20,
+                 tries: int = 8) -> int:
+    """In place: paste one connected region (8-neighbours) of ``class_id`` pixels of the donor into the target.
+
+    Args:
+        image: (5, H, W) float32 target image (range, x, y, z, intensity; 0 where empty), modified.
+        label: (H, W) int64 target train ids, modified.
+        donor_image: (5, H, W) donor image, same projection (its intensities normalised as the target's).
+        donor_label: (H, W) donor train ids.
+        class_id: the train id to cut out; a region of at least ``min_pixels`` pixels is drawn uniformly.
+        rng: the draws (region, azimuth).
+        tries: azimuths drawn; the first where at least half the region is in view is taken, else the one that
+            shows most of it (in a street, most azimuths put a far object behind a wall).
+
+    Returns:
+        The number of pixels written (0 when the donor holds no such region or all of it stays hidden).
+    """
+    from scipy import ndimage
+
+    regions, n = ndimage.label(np.asarray(donor_label) == class_id, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return 0
+    sizes = np.bincount(regions.ravel(), minlength=n + 1)
+    big = np.flatnonzero(sizes[1:] >= min_pixels) + 1
+    if big.size == 0:
+        return 0
+    rows, cols = np.nonzero(regions == int(rng.choice(big)))
+    px = np.asarray(donor_image[:, rows, cols], dtype=np.float32)  # (5, N)
+    w = image.shape[-1]
+    shifts = rng.integers(0, w, size=max(1, int(tries)))
+    shown = image[0][rows[None, :], (cols[None, :] + shifts[:, None]) % w]  # (tries, N)
+    in_view = (px[0] > 0) & ((shown <= 0) | (px[0] < shown))
+    counts = in_view.sum(axis=1)
+    ok = np.flatnonzero(2 * counts >= rows.size)
+    k = int(ok[0]) if ok.size else int(np.argmax(counts))
+    put = in_view[k]
+    shift = int(shifts[k])
+    ang = 2.0 * np.pi * shift / w  # rolling right by `shift` columns = rotating by -ang about z (as in augment)
+    c, s = np.cos(-ang), np.sin(-ang)
+    x, y = px[1].copy(), px[2].copy()
+    px[1] = c * x - s * y
+    px[2] = s * x + c * y
+    to_cols = (cols[put] + shift) % w
+    image[:, rows[put], to_cols] = px[:, put]
+    label[rows[put], to_cols] = class_id
+    return int(put.sum())
 
 
 @dataclass(frozen=True)

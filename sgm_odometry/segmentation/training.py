@@ -7,6 +7,9 @@ al. 2018, the convex surrogate of the per-class Jaccard index), as SalsaNext doe
 epoch progress and the time-budget progress, so a budget-limited run still anneals. ``rare_class_crops``: that share
 of the crops is centred on a class drawn with probability ~ 1 / sqrt(pixel frequency) among the instance classes,
 in a frame that holds it (rare-class sampling, as DAFormer's RCS), so other-vehicle, poles and signs are seen often.
+``paste_crops``: that share of the crops gets 1..``paste_max_objects`` objects of ``paste_classes`` (drawn the same
+way) pasted in from other training frames at random azimuths (:func:`~sgm_odometry.segmentation.dataset.paste_object`),
+so a rare class is seen in new places, beside other objects and partly hidden.
 
 Writes into ``out_dir``: ``checkpoint.pt`` (every epoch; resume continues from it), ``segmenter.pt`` (best
 epoch by validation mIoU over the instance classes, loadable by :func:`~sgm_odometry.segmentation.segmenter.load_weights`),
@@ -46,6 +49,7 @@ from sgm_odometry.segmentation.dataset import (
     AugmentSettings,
     CachedSequence,
     augment,
+    paste_object,
     pixel_counts,
     rare_class_index,
 )
@@ -79,6 +83,9 @@ class TrainSettings:
     threads: int = 1
     seed: int = 0
     rare_class_crops: float = 0.0
+    paste_crops: float = 0.0
+    paste_max_objects: int = 3
+    paste_classes: tuple[str, ...] = ()
     #: arithmetic of the forward and backward passes: float32, or bfloat16 autocast (float32 weights and
     #: optimiser; ~2x faster on CPUs with Intel AMX); the config's ``auto`` is resolved before (train_from_config)
     precision: str = "float32"
@@ -377,6 +384,8 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
         raise ModelError("no training frames")
     seq_p = sizes / sizes.sum()
     rare = rare_class_index(train, instance_ids) if st.rare_class_crops > 0 else None
+    paste = (rare_class_index(train, instance_class_ids(st.paste_classes))
+             if st.paste_crops > 0 and st.paste_classes else None)
     t_start = time.perf_counter()
     budget_s = st.max_minutes * 60.0
     stopped = False
@@ -403,7 +412,20 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
                     si = int(rng.choice(len(train), p=seq_p))
                     i = int(rng.integers(len(train[si])))
                 s = train[si]
-                im, lb = augment(s.images[i], s.labels[i], rng, st.augment, iref, src_train[si], centre_class=centre)
+                image, label, ref, ref_src = s.images[i], s.labels[i], iref, src_train[si]
+                if paste is not None and rng.random() < st.paste_crops:
+                    # intensities matched image by image first, so donor and target agree; augment matches no more
+                    image = np.array(normalise_image_intensity(np.asarray(image, np.float32), iref, source=ref_src),
+                                     dtype=np.float32)
+                    label = np.array(label, dtype=np.int64)
+                    for _k in range(int(rng.integers(1, st.paste_max_objects + 1))):
+                        cls, sj, j = paste.draw(rng)
+                        donor = normalise_image_intensity(np.asarray(train[sj].images[j], np.float32), iref,
+                                                          source=src_train[sj])
+                        if paste_object(image, label, donor, train[sj].labels[j], cls, rng) and centre is None:
+                            centre = cls
+                    ref, ref_src = None, None
+                im, lb = augment(image, label, rng, st.augment, ref, ref_src, centre_class=centre)
                 imgs.append(im)
                 labs.append(lb)
             x = np.stack(imgs)
@@ -511,7 +533,8 @@ def train_from_config(config: Any, source: Any, out_dir: Path | str, *, resume: 
         raise ModelError("segmentation.training.blocks needs len(widths) - 1 entries")
     st = TrainSettings(epochs=epochs or tc.epochs, steps_per_epoch=tc.steps_per_epoch, batch_size=tc.batch_size, lr=tc.lr,
                        lovasz_weight=tc.lovasz_weight, threads=tc.threads, seed=seed, rare_class_crops=tc.rare_class_crops,
-                       precision=resolve_precision(tc.precision),
+                       paste_crops=tc.paste_crops, paste_max_objects=tc.paste_max_objects,
+                       paste_classes=tuple(tc.paste_classes), precision=resolve_precision(tc.precision),
                        max_minutes=tc.max_minutes if max_minutes is None else float(max_minutes),
                        augment=AugmentSettings(flip_y_prob=tc.flip_y_prob, max_dropout=tc.max_dropout,
                                                crop_width=tc.crop_width, intensity_scale=tc.intensity_scale,
