@@ -48,6 +48,7 @@ from sgm_odometry.segmentation.dataset import (
     N_TRAIN_CLASSES,
     AugmentSettings,
     CachedSequence,
+    RareClassIndex,
     augment,
     paste_object,
     pixel_counts,
@@ -302,6 +303,24 @@ def _np_state(rng: np.random.Generator) -> str:
     return json.dumps(rng.bit_generator.state)
 
 
+def _with_pasted_objects(seqs: Sequence[CachedSequence], sources: Sequence[NDArray[np.float32] | None], si: int, i: int,
+                         index: RareClassIndex, max_objects: int, iref: NDArray[np.float32] | None,
+                         rng: np.random.Generator) -> tuple[NDArray[np.float32], NDArray[np.int64], int | None]:
+    """Frame ``i`` of ``seqs[si]`` with 1..``max_objects`` objects drawn from ``index`` pasted in: (5, H, W) image,
+    (H, W) labels and the class of the last object in view (None if none is). The intensities of target and donors
+    are matched image by image first (with ``iref``), so they agree and the crop needs no more matching."""
+    image = np.array(normalise_image_intensity(np.asarray(seqs[si].images[i], np.float32), iref, source=sources[si]),
+                     dtype=np.float32)
+    label = np.array(seqs[si].labels[i], dtype=np.int64)
+    shown: int | None = None
+    for _ in range(int(rng.integers(1, max_objects + 1))):
+        cls, sj, j = index.draw(rng)
+        donor = normalise_image_intensity(np.asarray(seqs[sj].images[j], np.float32), iref, source=sources[sj])
+        if paste_object(image, label, donor, seqs[sj].labels[j], cls, rng):
+            shown = cls
+    return image, label, shown
+
+
 def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequence], out_dir: Path | str,
                     projection: ProjectionParams, instance_classes: Sequence[str], spec: SegNetSpec | None = None,
                     settings: TrainSettings | None = None, resume: bool = False,
@@ -412,20 +431,13 @@ def train_segmenter(train: Sequence[CachedSequence], val: Sequence[CachedSequenc
                     si = int(rng.choice(len(train), p=seq_p))
                     i = int(rng.integers(len(train[si])))
                 s = train[si]
-                image, label, ref, ref_src = s.images[i], s.labels[i], iref, src_train[si]
                 if paste is not None and rng.random() < st.paste_crops:
-                    # intensities matched image by image first, so donor and target agree; augment matches no more
-                    image = np.array(normalise_image_intensity(np.asarray(image, np.float32), iref, source=ref_src),
-                                     dtype=np.float32)
-                    label = np.array(label, dtype=np.int64)
-                    for _k in range(int(rng.integers(1, st.paste_max_objects + 1))):
-                        cls, sj, j = paste.draw(rng)
-                        donor = normalise_image_intensity(np.asarray(train[sj].images[j], np.float32), iref,
-                                                          source=src_train[sj])
-                        if paste_object(image, label, donor, train[sj].labels[j], cls, rng) and centre is None:
-                            centre = cls
-                    ref, ref_src = None, None
-                im, lb = augment(image, label, rng, st.augment, ref, ref_src, centre_class=centre)
+                    image, label, pasted = _with_pasted_objects(train, src_train, si, i, paste, st.paste_max_objects,
+                                                                iref, rng)
+                    centre = pasted if centre is None else centre
+                    im, lb = augment(image, label, rng, st.augment, None, None, centre_class=centre)  # matched already
+                else:
+                    im, lb = augment(s.images[i], s.labels[i], rng, st.augment, iref, src_train[si], centre_class=centre)
                 imgs.append(im)
                 labs.append(lb)
             x = np.stack(imgs)

@@ -9,9 +9,9 @@ import pytest
 
 from sgm_odometry.config import load_config
 from sgm_odometry.errors import ConfigError
-from sgm_odometry.segmentation.dataset import paste_object
+from sgm_odometry.segmentation.dataset import CachedSequence, paste_object, rare_class_index
 from sgm_odometry.segmentation.projection import ProjectionParams, pixel_coordinates, project, project_labels
-from sgm_odometry.segmentation.training import TrainSettings, train_segmenter
+from sgm_odometry.segmentation.training import TrainSettings, _with_pasted_objects, train_segmenter
 
 PARAMS = ProjectionParams(width=256)
 OV = 5  # other-vehicle train id
@@ -122,3 +122,16 @@ def test_training_with_object_paste_runs_and_the_classes_are_checked(tmp_path: P
     assert cfg.segmentation.training.paste_classes == ["truck"]
     with pytest.raises(ConfigError, match="lorry"):
         load_config(None, {"segmentation": {"training": {"paste_classes": ["lorry"]}}})
+
+
+def test_a_training_crop_gets_objects_from_other_frames_and_the_cache_is_left_alone() -> None:
+    donor_img, donor_lab = _donor()
+    empty = np.zeros((1, *donor_img.shape), np.float16)
+    seqs = [CachedSequence("target", empty, np.zeros((1, *donor_lab.shape), np.uint8), np.arange(1)),
+            CachedSequence("donor", donor_img[None].astype(np.float16), donor_lab[None].astype(np.uint8), np.arange(1))]
+    index = rare_class_index(seqs, [OV])
+    assert index is not None
+    image, label, shown = _with_pasted_objects(seqs, [None, None], 0, 0, index, 3, None, np.random.default_rng(0))
+    assert shown == OV and (label == OV).sum() >= (donor_lab == OV).sum()
+    assert (image[0][label == OV] > 0).all() and image.dtype == np.float32
+    assert not seqs[0].images.any() and not seqs[0].labels.any()  # the cached frame is copied, not written
