@@ -89,6 +89,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--loop-frames", type=int, default=1000, metavar="N",
                    help="frames of the comparison with a revisit (0: skip it)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directories of the pipeline comparison")
+    p.add_argument("--plots", type=Path, default=None, metavar="DIR",
+                   help="write class_iou.png and confusion_{sim,real}.png here (default: --out, if given)")
     add_config_option(p)
     add_json_option(p)
 
@@ -208,6 +210,7 @@ def run(args: argparse.Namespace) -> int:
 
     # 2. real labelled frames
     real = (args.real or default_real_dir()).resolve()
+    cm_r = None
     if (real / "INDEX.md").is_file():
         cm_r = np.zeros_like(cm)
         frames_used = []
@@ -277,6 +280,11 @@ def run(args: argparse.Namespace) -> int:
           f"kNN {pm['knn']:.1f}, object vote {pm.get('vote', 0.0):.1f}); "
           f"{out['ms_per_scan_median_2_threads']:.1f} ms with 2 threads{versus_txt}")
 
+    plots_dir = args.plots or args.out
+    if plots_dir is not None:
+        out["plots"] = [str(p) for p in _plots(Path(plots_dir), cm, cm_r, out, inst_names)]
+        print(f"\nplots: {', '.join(out['plots'])}")
+
     # 4. pipeline with GT vs predicted labels
     if not args.no_pipeline:
         out["pipeline"] = _pipeline(args, cfg, seg, poses_dir, seed, args.pipeline_sequence, args.pipeline_frames, "")
@@ -284,6 +292,23 @@ def run(args: argparse.Namespace) -> int:
             out["pipeline_loops"] = _pipeline(args, cfg, seg, poses_dir, seed, args.loop_sequence, args.loop_frames, "loops_")
     write_json(args.json, out)
     return 0
+
+
+def _plots(out_dir: Path, cm_sim: Any, cm_real: Any, figs: dict[str, Any], instance_names: list[str]) -> list[Path]:
+    """class_iou.png (held-out sim and real side by side) and one confusion matrix per evaluation."""
+    from sgm_odometry.evaluation.plots import plot_class_iou, plot_confusion
+    from sgm_odometry.labelmap import semantic_kitti
+
+    names = [semantic_kitti().train_names[c] for c in range(20)]
+    runs = [("held-out sim", "sim", cm_sim, figs["held_out_sim"])]
+    if cm_real is not None and figs.get("real"):
+        runs.append(("real frames", "real", cm_real, figs["real"]))
+    paths, ious = [], {}
+    for title, tag, cm, rep in runs:
+        label = f"{title} (mIoU {rep['miou_instance']:.3f})"
+        ious[label] = rep["iou"]
+        paths.append(plot_confusion(cm, names, out_dir / f"confusion_{tag}.png", f"{label}, rows: ground truth"))
+    return [plot_class_iou(ious, out_dir / "class_iou.png", instance_names, order=names[1:])] + paths
 
 
 def _variant(cfg: Any, args: argparse.Namespace, **segmentation: Any) -> Any:

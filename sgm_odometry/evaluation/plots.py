@@ -2,7 +2,8 @@
 
 - trajectory top view (camera frame: x right, z forward -> the x-z plane), GT vs several estimates;
 - devkit error vs segment length (t_err %, r_err deg/100 m) per method;
-- error over time: ATE per frame (under the chosen alignment) and per-frame RPE translation.
+- error over time: ATE per frame (under the chosen alignment) and per-frame RPE translation;
+- segmentation: per-class IoU of several evaluations side by side, and a row-normalised confusion matrix.
 """
 
 from __future__ import annotations
@@ -110,3 +111,67 @@ def write_plots(methods: list[MethodEvaluation], out_dir: Path) -> list[Path]:
         paths.append(plot_trajectories(methods, out_dir / f"trajectory{sfx}.png", k))
         paths.append(plot_error_over_time(methods, out_dir / f"error_over_time{sfx}.png", k))
     return paths
+
+
+def plot_class_iou(evaluations: dict[str, dict[str, float]], path: Path, starred: list[str] | None = None,
+                   order: list[str] | None = None) -> Path:
+    """Grouped bars of per-class IoU, one group per class, one bar per evaluation (e.g. held-out sim, real).
+
+    ``evaluations``: name -> {class name: IoU}; classes missing from an evaluation get no bar. Classes in
+    ``starred`` (the mIoU's classes) are marked with a * in the axis labels. ``order``: the classes' order on the
+    axis (default: as they first appear); classes not in it follow.
+    """
+    seen = list(dict.fromkeys(c for ious in evaluations.values() for c in ious))
+    classes = [c for c in (order or []) if c in seen] + [c for c in seen if c not in (order or [])]
+    if not classes:
+        raise EvaluationError(f"{path}: no per-class IoU to plot")
+    star = set(starred or [])
+    fig, ax = _figure(max(6.0, 0.55 * len(classes) + 1.5), 4)
+    a = ax[0, 0]
+    width = 0.8 / max(1, len(evaluations))
+    x = np.arange(len(classes))
+    for k, (name, ious) in enumerate(evaluations.items()):
+        v = np.array([ious.get(c, np.nan) for c in classes], dtype=float)
+        a.bar(x + (k - (len(evaluations) - 1) / 2) * width, np.nan_to_num(v), width, label=name)
+    a.set_xticks(x)
+    a.set_xticklabels([f"{c} *" if c in star else c for c in classes], rotation=60, ha="right", fontsize=8)
+    a.set_ylim(0, 1)
+    a.set_ylabel("IoU")
+    a.grid(axis="y", alpha=0.3)
+    a.legend(fontsize=8)
+    a.set_title("IoU per class (* in the mIoU)")
+    return _save(fig, path)
+
+
+def plot_confusion(confusion: np.ndarray, class_names: list[str], path: Path, title: str = "") -> Path:
+    """Row-normalised confusion matrix (each ground-truth row sums to 1: recall on the diagonal).
+
+    ``confusion``: (C, C) int counts, rows ground truth, columns prediction, index 0 (unlabelled) left out;
+    ``class_names``: (C,) names. Only classes present in the ground truth or the predictions are shown.
+    """
+    cm = np.asarray(confusion, dtype=np.float64)
+    if cm.ndim != 2 or cm.shape[0] != cm.shape[1] or cm.shape[0] != len(class_names):
+        raise EvaluationError(f"{path}: confusion must be (C, C) with C = {len(class_names)} names, got {cm.shape}")
+    keep = [c for c in range(1, cm.shape[0]) if cm[c].sum() > 0 or cm[1:, c].sum() > 0]
+    if not keep:
+        raise EvaluationError(f"{path}: the confusion matrix is empty")
+    sub = cm[np.ix_(keep, keep)]
+    rows = sub / np.maximum(sub.sum(axis=1, keepdims=True), 1.0)
+    fig, ax = _figure(0.42 * len(keep) + 2.5, 0.42 * len(keep) + 1.5)
+    a = ax[0, 0]
+    im = a.imshow(rows, vmin=0.0, vmax=1.0, cmap="viridis")
+    names = [class_names[c] for c in keep]
+    a.set_xticks(range(len(keep)))
+    a.set_xticklabels(names, rotation=60, ha="right", fontsize=7)
+    a.set_yticks(range(len(keep)))
+    a.set_yticklabels(names, fontsize=7)
+    a.set_xlabel("predicted")
+    a.set_ylabel("ground truth")
+    for i in range(len(keep)):
+        for j in range(len(keep)):
+            if rows[i, j] >= 0.05:
+                a.text(j, i, f"{rows[i, j]:.2f}", ha="center", va="center", fontsize=5,
+                       color="black" if rows[i, j] > 0.6 else "white")
+    fig.colorbar(im, ax=a, fraction=0.046, pad=0.04, label="share of the ground-truth class")
+    a.set_title(title or "confusion (rows: ground truth)")
+    return _save(fig, path)

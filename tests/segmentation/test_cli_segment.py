@@ -120,9 +120,12 @@ def test_bench_segmentation_reports_objects_and_intervals(tmp_path: Path, tiny_w
     js = tmp_path / "seg.json"
     assert main(["bench", "segmentation", "--weights", str(tiny_weights), "--poses-dir", str(poses), "--sequences", "08",
                  "--frames-per-sequence", "2", "--no-pipeline", "--real", str(tmp_path / "no_real"),
-                 "--config", str(tmp_path / "cfg.yaml"), "--json", str(js)]) == 0
+                 "--config", str(tmp_path / "cfg.yaml"), "--json", str(js), "--plots", str(tmp_path / "plots")]) == 0
     out = json.loads(js.read_text())
     assert out["test_time_flip"] is flip
+    # no real frames: the IoU bars and the held-out confusion only
+    assert sorted(Path(p).name for p in out["plots"]) == ["class_iou.png", "confusion_sim.png"]
+    assert all(Path(p).is_file() for p in out["plots"])
     sim = out["held_out_sim"]
     # the copies timed beside it: float32 where the network runs in bfloat16, one pass where the mirror is averaged
     assert ("ms_per_scan_median_2_threads_float32" in out) == (out["precision"] == "bfloat16")
