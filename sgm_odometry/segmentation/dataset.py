@@ -198,6 +198,16 @@ def rare_class_index(seqs: Sequence[CachedSequence], class_ids: Sequence[int], m
     return RareClassIndex(cls, p / p.sum(), tuple(where[counts[:, c] >= min_pixels] for c in cls))
 
 
+def _turn_xy_with_columns(channels: NDArray[np.float32], shift: int, width: int) -> None:
+    """In place: rotate the x, y channels (1, 2) of ``channels`` (5, ...) about z by the angle of a roll right by
+    ``shift`` of ``width`` columns (-2 pi shift / width: the azimuth decreases to the right)."""
+    ang = -2.0 * np.pi * shift / width
+    c, s = np.cos(ang), np.sin(ang)
+    x, y = channels[1].copy(), channels[2].copy()
+    channels[1] = c * x - s * y
+    channels[2] = s * x + c * y
+
+
 def paste_object(image: NDArray[np.float32], label: NDArray[np.int64], donor_image: NDArray[np.floating],
                  donor_label: NDArray[np.integer], class_id: int, rng: np.random.Generator, min_pixels: int = 20,
                  tries: int = 8) -> int:
@@ -236,11 +246,7 @@ def paste_object(image: NDArray[np.float32], label: NDArray[np.int64], donor_ima
     k = int(ok[0]) if ok.size else int(np.argmax(counts))
     put = in_view[k]
     shift = int(shifts[k])
-    ang = 2.0 * np.pi * shift / w  # rolling right by `shift` columns = rotating by -ang about z (as in augment)
-    c, s = np.cos(-ang), np.sin(-ang)
-    x, y = px[1].copy(), px[2].copy()
-    px[1] = c * x - s * y
-    px[2] = s * x + c * y
+    _turn_xy_with_columns(px, shift, w)
     to_cols = (cols[put] + shift) % w
     image[:, rows[put], to_cols] = px[:, put]
     label[rows[put], to_cols] = class_id
@@ -336,13 +342,9 @@ def augment(image: NDArray[np.floating], label: NDArray[np.integer], rng: np.ran
         img[2] = -img[2]
     if aug.random_yaw:
         shift = int(rng.integers(0, w))
-        ang = 2.0 * np.pi * shift / w  # rolling right by `shift` columns = rotating by -ang about z
         img = np.roll(img, shift, axis=-1)
         lab = np.roll(lab, shift, axis=-1)
-        c, s = np.cos(-ang), np.sin(-ang)
-        x, y = img[1].copy(), img[2].copy()
-        img[1] = c * x - s * y
-        img[2] = s * x + c * y
+        _turn_xy_with_columns(img, shift, w)
     if aug.intensity_scale > 0 or aug.intensity_noise > 0:
         # the simulator's reflectance model is narrower than real KITTI's: scale the crop's intensities by a
         # factor uniform in [1 - s, 1 + s] and add per-pixel Gaussian noise (sigma uniform in [0, noise])
