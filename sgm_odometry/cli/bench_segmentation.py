@@ -49,6 +49,9 @@ _REAL_FRAMES: list[tuple[str, int, str, str]] = (
 )
 
 
+# range bins [m] of the ``by_range`` figures (the last one is open)
+RANGE_EDGES_M: tuple[float, ...] = (0.0, 10.0, 20.0, 30.0, math.inf)
+
 # an object counts in ``gt_objects`` once it shows this many points in one scan
 _OBJECT_POINTS = 100
 
@@ -90,7 +93,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="frames of the comparison with a revisit (0: skip it)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="run directories of the pipeline comparison")
     p.add_argument("--plots", type=Path, default=None, metavar="DIR",
-                   help="write class_iou.png and confusion_{sim,real}.png here (default: --out, if given)")
+                   help="write class_iou.png, miou_by_range.png and confusion_{sim,real}.png here (default: --out, if given)")
     add_config_option(p)
     add_json_option(p)
 
@@ -118,6 +121,27 @@ def _iou_report(cm: Any, instance_names: list[str]) -> dict[str, Any]:
     }
 
 
+def _by_range(cms: Any, instance_ids: list[int]) -> list[dict[str, Any]]:
+    """Per range bin of ``RANGE_EDGES_M``: labelled points, accuracy and mIoU over the instance classes present in
+    that bin; ``cms`` (B, 20, 20)."""
+    import numpy as np
+
+    from sgm_odometry.segmentation.training import iou_from_confusion, miou
+
+    rows = []
+    for b, cm in enumerate(cms):
+        n = int(cm.sum())
+        rows.append({"range_m": [RANGE_EDGES_M[b], None if math.isinf(RANGE_EDGES_M[b + 1]) else RANGE_EDGES_M[b + 1]],
+                     "points": n, "accuracy": float(np.trace(cm) / n) if n else None,
+                     "miou_instance": miou(iou_from_confusion(cm), instance_ids, cm.sum(1)) if n else None})
+    return rows
+
+
+def _range_label(r: dict[str, Any]) -> str:
+    lo, hi = r["range_m"]
+    return f"{lo:g}+ m" if hi is None else f"{lo:g}-{hi:g} m"
+
+
 def _print_iou(title: str, rep: dict[str, Any], instance_names: list[str]) -> None:
     lo, hi = rep.get("miou_instance_95", (float("nan"), float("nan")))
     ci = "" if math.isnan(lo) else f" (95 % bootstrap over scans {lo:.3f}-{hi:.3f})"
@@ -130,6 +154,9 @@ def _print_iou(title: str, rep: dict[str, Any], instance_names: list[str]) -> No
         print(f"  {star} {name:<14} {v:6.3f}   ({rep['gt_points'][name]} pts{objs})")
     if rep["absent_classes"]:
         print(f"    absent from the ground truth: {', '.join(rep['absent_classes'])}")
+    if rep.get("by_range"):
+        print("    by range (mIoU instance classes, points): " + ", ".join(
+            f"{_range_label(r)} {r['miou_instance']:.3f} ({r['points']})" for r in rep["by_range"] if r["points"]))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -145,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     from sgm_odometry.labelmap import semantic_kitti
     from sgm_odometry.segmentation.dataset import simulation_seed
     from sgm_odometry.segmentation.segmenter import make_segmenter
-    from sgm_odometry.segmentation.training import confusion, instance_class_ids, miou_interval
+    from sgm_odometry.segmentation.training import confusion, confusion_by_range, instance_class_ids, miou_interval
 
     cfg = load_config_arg(args)
     seg = make_segmenter(cfg, weights_path=args.weights)
@@ -158,12 +185,18 @@ def run(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {"weights": seg.metadata.get("extra", {}).get("summary", ""),
                            "threads": seg.threads, "seed": seed}
 
-    def evaluate(points: Any, gt_raw: Any) -> Any:
+    def evaluate(points: Any, gt_raw: Any) -> tuple[Any, Any, Any]:
+        """(the scan's (20, 20) confusion, (N,) predicted and (N,) GT train ids)."""
         pred = seg.predict_train(points)
-        return confusion(pred, lut[np.asarray(gt_raw, dtype=np.int64) & 0xFFFF])
+        gt = lut[np.asarray(gt_raw, dtype=np.int64) & 0xFFFF]
+        return confusion(pred, gt), pred, gt
+
+    def by_range(points: Any, pred: Any, gt: Any) -> Any:
+        return confusion_by_range(pred, gt, np.linalg.norm(np.asarray(points)[:, :3], axis=1), RANGE_EDGES_M)
 
     # 1. held-out simulated scans
     cm = np.zeros((20, 20), dtype=np.int64)
+    cm_range = np.zeros((len(RANGE_EDGES_M) - 1, 20, 20), dtype=np.int64)
     per_seq: dict[str, Any] = {}
     times: list[float] = []
     cpu_times: list[float] = []
@@ -183,9 +216,10 @@ def run(args: argparse.Namespace) -> int:
         for i in tqdm(frames, desc=f"held-out sim {seq}", unit="scan", disable=None):
             s = ds.scan(int(i))
             t0, c0 = time.perf_counter(), time.thread_time()
-            c = evaluate(s.points, s.semantic_raw)
+            c, pred, gt = evaluate(s.points, s.semantic_raw)
             times.append(time.perf_counter() - t0)
             cpu_times.append(time.thread_time() - c0)
+            cm_range += by_range(s.points, pred, gt)
             for k, v in seg.last_timing_s.items():
                 parts.setdefault(k, []).append(v)
             cm_s += c
@@ -204,6 +238,7 @@ def run(args: argparse.Namespace) -> int:
     out["held_out_sim"]["gt_objects"] = {names[c]: int(n_obj[c]) for c in range(1, 20) if n_obj[c]}
     inst_ids = instance_class_ids(inst_names)
     out["held_out_sim"]["miou_instance_95"] = list(miou_interval(np.stack(scan_cms), inst_ids))
+    out["held_out_sim"]["by_range"] = _by_range(cm_range, inst_ids)
     _print_iou(f"held-out simulated scans ({','.join(args.sequences)}, {len(times)} scans)", out["held_out_sim"], inst_names)
     for seq, r in per_seq.items():
         print(f"    seq {seq}: mIoU instance {r['miou_instance']:.3f}, all {r['miou_all']:.3f}")
@@ -213,6 +248,7 @@ def run(args: argparse.Namespace) -> int:
     cm_r = None
     if (real / "INDEX.md").is_file():
         cm_r = np.zeros_like(cm)
+        cm_r_range = np.zeros_like(cm_range)
         frames_used = []
         per_frame = []
         real_cms: list[Any] = []
@@ -226,14 +262,16 @@ def run(args: argparse.Namespace) -> int:
                 prev_seq = seq
             pts = read_bin(bp)
             lab = read_label(lp, n_points=pts.shape[0])
-            c = evaluate(pts, lab & 0xFFFF)
+            c, pred, gt = evaluate(pts, lab & 0xFFFF)
             cm_r += c
+            cm_r_range += by_range(pts, pred, gt)
             real_cms.append(c)
             frames_used.append(f"{seq}/{fi:06d}")
             per_frame.append({"frame": f"{seq}/{fi:06d}", "accuracy": float(np.trace(c) / max(c.sum(), 1))})
         out["real"] = _iou_report(cm_r, inst_names) | {"frames": frames_used, "per_frame": per_frame}
         if real_cms:
             out["real"]["miou_instance_95"] = list(miou_interval(np.stack(real_cms), inst_ids))
+        out["real"]["by_range"] = _by_range(cm_r_range, inst_ids)
         _print_iou(f"real SemanticKITTI frames ({len(frames_used)}: {', '.join(frames_used)})", out["real"], inst_names)
     else:
         out["real"] = None
@@ -295,20 +333,24 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _plots(out_dir: Path, cm_sim: Any, cm_real: Any, figs: dict[str, Any], instance_names: list[str]) -> list[Path]:
-    """class_iou.png (held-out sim and real side by side) and one confusion matrix per evaluation."""
-    from sgm_odometry.evaluation.plots import plot_class_iou, plot_confusion
+    """class_iou.png (held-out sim and real side by side), miou_by_range.png and one confusion matrix per
+    evaluation."""
+    from sgm_odometry.evaluation.plots import plot_by_range, plot_class_iou, plot_confusion
     from sgm_odometry.labelmap import semantic_kitti
 
     names = [semantic_kitti().train_names[c] for c in range(20)]
     runs = [("held-out sim", "sim", cm_sim, figs["held_out_sim"])]
     if cm_real is not None and figs.get("real"):
         runs.append(("real frames", "real", cm_real, figs["real"]))
-    paths, ious = [], {}
+    paths, ious, ranges = [], {}, {}
     for title, tag, cm, rep in runs:
         label = f"{title} (mIoU {rep['miou_instance']:.3f})"
         ious[label] = rep["iou"]
+        ranges[title] = [r["miou_instance"] for r in rep["by_range"]]
         paths.append(plot_confusion(cm, names, out_dir / f"confusion_{tag}.png", f"{label}, rows: ground truth"))
-    return [plot_class_iou(ious, out_dir / "class_iou.png", instance_names, order=names[1:])] + paths
+    bins = [_range_label(r) for r in figs["held_out_sim"]["by_range"]]
+    return [plot_class_iou(ious, out_dir / "class_iou.png", instance_names, order=names[1:]),
+            plot_by_range(ranges, bins, out_dir / "miou_by_range.png", "mIoU over the instance classes")] + paths
 
 
 def _variant(cfg: Any, args: argparse.Namespace, **segmentation: Any) -> Any:

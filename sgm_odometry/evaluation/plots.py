@@ -3,7 +3,8 @@
 - trajectory top view (camera frame: x right, z forward -> the x-z plane), GT vs several estimates;
 - devkit error vs segment length (t_err %, r_err deg/100 m) per method;
 - error over time: ATE per frame (under the chosen alignment) and per-frame RPE translation;
-- segmentation: per-class IoU of several evaluations side by side, and a row-normalised confusion matrix.
+- segmentation: per-class IoU of several evaluations side by side, a row-normalised confusion matrix, and mIoU
+  per range bin.
 """
 
 from __future__ import annotations
@@ -174,4 +175,28 @@ def plot_confusion(confusion: np.ndarray, class_names: list[str], path: Path, ti
                        color="black" if rows[i, j] > 0.6 else "white")
     fig.colorbar(im, ax=a, fraction=0.046, pad=0.04, label="share of the ground-truth class")
     a.set_title(title or "confusion (rows: ground truth)")
+    return _save(fig, path)
+
+
+def plot_by_range(series: dict[str, list[float | None]], bin_labels: list[str], path: Path,
+                  ylabel: str = "mIoU") -> Path:
+    """One line per evaluation of a figure per range bin (``series``: name -> (B,) values, None where a bin is
+    empty); ``bin_labels`` (B,) name the bins on the x axis."""
+    if not series or not bin_labels:
+        raise EvaluationError(f"{path}: nothing to plot per range bin")
+    fig, ax = _figure(6, 3.6)
+    a = ax[0, 0]
+    x = np.arange(len(bin_labels))
+    for name, values in series.items():
+        if len(values) != len(bin_labels):
+            raise EvaluationError(f"{path}: {name} has {len(values)} values for {len(bin_labels)} range bins")
+        a.plot(x, [np.nan if v is None else v for v in values], "o-", label=name)
+    a.set_xticks(x)
+    a.set_xticklabels(bin_labels)
+    a.set_xlabel("range from the sensor")
+    a.set_ylabel(ylabel)
+    a.set_ylim(0, 1)
+    a.grid(alpha=0.3)
+    a.legend(fontsize=8)
+    a.set_title(f"{ylabel} per range bin")
     return _save(fig, path)

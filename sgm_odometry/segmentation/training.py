@@ -181,6 +181,19 @@ def confusion(pred: NDArray[np.integer], gt: NDArray[np.integer], n: int = N_TRA
     return np.bincount(g[k] * n + p[k], minlength=n * n).reshape(n, n)
 
 
+def confusion_by_range(pred: NDArray[np.integer], gt: NDArray[np.integer], range_m: NDArray[np.floating],
+                       edges_m: Sequence[float], n: int = N_TRAIN_CLASSES) -> NDArray[np.int64]:
+    """(B, n, n) confusion matrices [bin, gt, pred] of the points whose range [m] lies in each of the B =
+    len(edges_m) - 1 bins [edges_m[b], edges_m[b + 1]); entries with gt > 0 and a range outside the edges are left out."""
+    g = np.asarray(gt, dtype=np.int64).ravel()
+    p = np.asarray(pred, dtype=np.int64).ravel()
+    e = np.asarray(edges_m, dtype=np.float64)
+    b = np.searchsorted(e, np.asarray(range_m, dtype=np.float64).ravel(), side="right") - 1
+    k = (g > 0) & (b >= 0) & (b < e.size - 1)
+    nb = e.size - 1
+    return np.bincount((b[k] * n + g[k]) * n + p[k], minlength=nb * n * n).reshape(nb, n, n)
+
+
 def iou_from_confusion(cm: NDArray[np.integer]) -> NDArray[np.float64]:
     """(n,) per-class IoU, NaN for classes absent from both ground truth and predictions (and class 0)."""
     cm = np.asarray(cm, dtype=np.float64)

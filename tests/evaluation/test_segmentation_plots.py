@@ -9,7 +9,8 @@ import pytest
 
 from sgm_odometry.errors import EvaluationError
 from sgm_odometry.evaluation import plots
-from sgm_odometry.evaluation.plots import plot_class_iou, plot_confusion
+from sgm_odometry.evaluation.plots import plot_by_range, plot_class_iou, plot_confusion
+from sgm_odometry.segmentation.training import confusion, confusion_by_range
 
 NAMES = ["unlabeled", "car", "road", "pole"]
 
@@ -45,3 +46,21 @@ def test_segmentation_plots_write_pngs_and_refuse_empty_input(tmp_path: Path) ->
         plot_confusion(np.zeros((3, 3), np.int64), NAMES, tmp_path / "e.png")
     with pytest.raises(EvaluationError, match="no per-class IoU"):
         plot_class_iou({"sim": {}}, tmp_path / "e.png")
+    r = plot_by_range({"sim": [0.8, None], "real": [0.4, 0.3]}, ["0-10 m", "10+ m"], tmp_path / "r.png")
+    assert r.is_file()
+    with pytest.raises(EvaluationError, match="2 range bins"):
+        plot_by_range({"sim": [0.8]}, ["0-10 m", "10+ m"], tmp_path / "r.png")
+
+
+def test_confusion_by_range_splits_the_points_by_their_range() -> None:
+    gt = np.array([1, 1, 2, 2, 0, 2])
+    pred = np.array([1, 2, 2, 2, 1, 1])
+    rng_m = np.array([5.0, 15.0, 9.9, 10.0, 3.0, 250.0])
+    cms = confusion_by_range(pred, gt, rng_m, [0.0, 10.0, 20.0], n=3)
+    assert cms.shape == (2, 3, 3)
+    assert cms[0, 1, 1] == 1 and cms[0, 2, 2] == 1 and cms[0].sum() == 2  # 5 m and 9.9 m; gt 0 left out
+    assert cms[1, 1, 2] == 1 and cms[1, 2, 2] == 1 and cms[1].sum() == 2  # 10 m opens the second bin
+    inside = rng_m < 20.0
+    np.testing.assert_array_equal(cms.sum(0), confusion(pred[inside], gt[inside], n=3))  # 250 m: beyond the edges
+    open_end = confusion_by_range(pred, gt, rng_m, [0.0, 10.0, np.inf], n=3)
+    np.testing.assert_array_equal(open_end.sum(0), confusion(pred, gt, n=3))

@@ -124,7 +124,8 @@ def test_bench_segmentation_reports_objects_and_intervals(tmp_path: Path, tiny_w
     out = json.loads(js.read_text())
     assert out["test_time_flip"] is flip
     # no real frames: the IoU bars and the held-out confusion only
-    assert sorted(Path(p).name for p in out["plots"]) == ["class_iou.png", "confusion_sim.png"]
+    assert sorted(Path(p).name for p in out["plots"]) == ["class_iou.png", "confusion_sim.png", "miou_by_range.png"]
+    assert sum(r["points"] for r in out["held_out_sim"]["by_range"]) == out["held_out_sim"]["points"]
     assert all(Path(p).is_file() for p in out["plots"])
     sim = out["held_out_sim"]
     # the copies timed beside it: float32 where the network runs in bfloat16, one pass where the mirror is averaged
