@@ -172,7 +172,7 @@ def run(args: argparse.Namespace) -> int:
     from sgm_odometry.labelmap import semantic_kitti
     from sgm_odometry.segmentation.dataset import simulation_seed
     from sgm_odometry.segmentation.segmenter import make_segmenter
-    from sgm_odometry.segmentation.training import confusion, confusion_by_range, instance_class_ids, miou_interval
+    from sgm_odometry.segmentation.training import confusion_by_range, instance_class_ids, miou_interval
 
     cfg = load_config_arg(args)
     seg = make_segmenter(cfg, weights_path=args.weights)
@@ -185,13 +185,12 @@ def run(args: argparse.Namespace) -> int:
     out: dict[str, Any] = {"weights": seg.metadata.get("extra", {}).get("summary", ""),
                            "threads": seg.threads, "seed": seed}
 
-    def evaluate(points: Any, gt_raw: Any) -> tuple[Any, Any, Any]:
-        """(the scan's (20, 20) confusion, (N,) predicted and (N,) GT train ids)."""
-        pred = seg.predict_train(points)
-        gt = lut[np.asarray(gt_raw, dtype=np.int64) & 0xFFFF]
-        return confusion(pred, gt), pred, gt
+    def evaluate(points: Any, gt_raw: Any) -> tuple[Any, Any]:
+        """(N,) predicted and (N,) GT train ids of a scan."""
+        return seg.predict_train(points), lut[np.asarray(gt_raw, dtype=np.int64) & 0xFFFF]
 
     def by_range(points: Any, pred: Any, gt: Any) -> Any:
+        """(B, 20, 20) confusions per range bin; the bins cover [0, inf), so their sum is the scan's confusion."""
         return confusion_by_range(pred, gt, np.linalg.norm(np.asarray(points)[:, :3], axis=1), RANGE_EDGES_M)
 
     # 1. held-out simulated scans
@@ -216,10 +215,12 @@ def run(args: argparse.Namespace) -> int:
         for i in tqdm(frames, desc=f"held-out sim {seq}", unit="scan", disable=None):
             s = ds.scan(int(i))
             t0, c0 = time.perf_counter(), time.thread_time()
-            c, pred, gt = evaluate(s.points, s.semantic_raw)
+            pred, gt = evaluate(s.points, s.semantic_raw)
             times.append(time.perf_counter() - t0)
             cpu_times.append(time.thread_time() - c0)
-            cm_range += by_range(s.points, pred, gt)
+            c_range = by_range(s.points, pred, gt)
+            cm_range += c_range
+            c = c_range.sum(0)
             for k, v in seg.last_timing_s.items():
                 parts.setdefault(k, []).append(v)
             cm_s += c
@@ -262,9 +263,10 @@ def run(args: argparse.Namespace) -> int:
                 prev_seq = seq
             pts = read_bin(bp)
             lab = read_label(lp, n_points=pts.shape[0])
-            c, pred, gt = evaluate(pts, lab & 0xFFFF)
+            c_range = by_range(pts, *evaluate(pts, lab & 0xFFFF))
+            cm_r_range += c_range
+            c = c_range.sum(0)
             cm_r += c
-            cm_r_range += by_range(pts, pred, gt)
             real_cms.append(c)
             frames_used.append(f"{seq}/{fi:06d}")
             per_frame.append({"frame": f"{seq}/{fi:06d}", "accuracy": float(np.trace(c) / max(c.sum(), 1))})
